@@ -1,0 +1,5 @@
+"""``python -m laserkit`` runs the command line."""
+
+from laserkit.cli.main import main
+
+raise SystemExit(main())

@@ -1,0 +1,1 @@
+"""The ``laserkit`` command line. The only part of laserkit that prints."""
