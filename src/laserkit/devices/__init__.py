@@ -1,0 +1,1 @@
+"""Devices: serial transports, the Dynamixel servo driver, the ABB robot link, cameras."""
