@@ -1,0 +1,1 @@
+"""Robots: DH chains, forward and inverse kinematics, arm and gripper models, hand-eye."""

@@ -1,0 +1,1 @@
+"""Conveyor scanning (pickcell): profiles -> point cloud -> height map -> pieces."""

@@ -1,0 +1,1 @@
+"""Triangulation: ray-plane (laser sheet), two-view (stereo), laser-plane calibration."""
