@@ -318,3 +318,10 @@ def test_constructor_and_injection_errors(emu):
         emu.register(1, "goal")
     with pytest.raises(InputError, match="dt must be finite and >= 0"):
         ManualClock().advance(-1.0)
+
+
+def test_damaged_instruction_is_answered_with_the_checksum_bit(emu, port):
+    emu.damage_next_instructions(1, servo_id=2)
+    assert ping_answer(port, 1) == status_packet(1, 0)  # other ids unaffected
+    assert ping_answer(port, 2) == status_packet(2, 0x10)
+    assert ping_answer(port, 2) == status_packet(2, 0)

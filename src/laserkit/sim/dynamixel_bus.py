@@ -14,7 +14,8 @@ is 1), so the driver's recognition path can be tested.
 Fault injection for tests: :meth:`~EmulatedDynamixelBus.corrupt_next` (bad checksum or truncated
 status packets), :meth:`~EmulatedDynamixelBus.set_absent` (a servo that does not answer),
 :meth:`~EmulatedDynamixelBus.set_answer_delay`, :meth:`~EmulatedDynamixelBus.set_external_load`,
-:meth:`~EmulatedDynamixelBus.set_obstacle`, temperature and voltage.
+:meth:`~EmulatedDynamixelBus.set_obstacle`, :meth:`~EmulatedDynamixelBus.damage_next_instructions`
+(answered with the checksum error bit), temperature and voltage.
 
 Time: motion is computed exactly (piecewise linear) from ``clock()``, a monotonic clock by
 default; pass a :class:`ManualClock` to make a test deterministic (positions change only when the
@@ -203,6 +204,7 @@ class EmulatedDynamixelBus(PtyDevice):
         self._rx_since: float | None = None
         self._queue: list[tuple[float, bytes]] = []
         self._corrupt: list[tuple[int | None, str]] = []
+        self._damage: list[int | None] = []
         #: The last 256 packets, ``("rx" | "tx", bytes)``: instruction packets as received (one per
         #: packet, also those with a bad checksum) and status packets as sent (after corruption).
         self.trace: deque[tuple[str, bytes]] = deque(maxlen=256)
@@ -259,10 +261,19 @@ class EmulatedDynamixelBus(PtyDevice):
         with self._lock:
             self._corrupt.extend([(servo_id, mode)] * n)
 
+    def damage_next_instructions(self, n: int = 1, *, servo_id: int | None = None) -> None:
+        """Treat the next ``n`` instruction packets (to ``servo_id``, or to any id) as received with
+        a bad checksum, as after noise on the line: the servo answers with the checksum error bit."""
+        if not isinstance(n, int) or n < 0:
+            raise InputError(f"damage_next_instructions: n must be a non-negative integer, got {n!r}")
+        with self._lock:
+            self._damage.extend([servo_id] * n)
+
     def clear_faults(self) -> None:
         """Forget pending corruptions, absences and delays."""
         with self._lock:
             self._corrupt.clear()
+            self._damage.clear()
             for s in self._servos.values():
                 s.absent, s.extra_delay_s = False, 0.0
 
@@ -652,6 +663,11 @@ class EmulatedDynamixelBus(PtyDevice):
             del rx[:total]
             self.trace.append(("rx", pkt))
             good = checksum(pkt[2:-1]) == pkt[-1]
+            for k, who in enumerate(self._damage):
+                if good and (who is None or who == pkt[2]):
+                    del self._damage[k]
+                    good = False
+                    break
             out += self._handle_p1(pkt[2], pkt[4], pkt[5:-1], good)
         self._rx_since = time.monotonic() if rx else None
         return out
