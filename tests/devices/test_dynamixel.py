@@ -134,6 +134,17 @@ def test_ping_and_model_detection(bus):
     assert bus.servo(11).angle_limits_rad == pytest.approx(AX_12A.angle_range_rad)
 
 
+def test_change_id(emu, fast_bus):
+    assert fast_bus.change_id(12, 13).model == "AX-12A"
+    assert emu.servo_ids() == [1, 2, 3, 11, 13, 20] and 12 not in fast_bus.servos
+    with pytest.raises(DeviceTimeoutError, match="servo 12"):
+        fast_bus.ping(12)
+    with pytest.raises(DeviceError, match="id 1 is already taken .* servo 13 keeps its id"):
+        fast_bus.change_id(13, 1)
+    with pytest.raises(InputError, match=r"change ids with DynamixelBus\.change_id"):
+        fast_bus.servo(13).write("id", 14)
+
+
 def test_scan(emu, fast_bus):
     assert fast_bus.scan([0, 1, 2, 11, 40]) == {1: 310, 2: 310, 11: 12}
 

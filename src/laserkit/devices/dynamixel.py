@@ -322,6 +322,8 @@ class Servo:
         f = self.table.field(name)
         if not f.writable:
             raise InputError(f"servo {self.id} ({self.model}): {name} is read-only")
+        if name == "id":
+            raise InputError(f"servo {self.id}: change ids with DynamixelBus.change_id(), not Servo.write('id')")
         if not isinstance(value, (int, np.integer)) or isinstance(value, bool) or not f.lo <= value <= f.hi:
             raise InputError(
                 f"servo {self.id} ({self.model}): {name} must be an integer in {f.lo}..{f.hi}, got {value!r}"
@@ -651,6 +653,42 @@ class DynamixelBus:
             self._servos[sid] = servo
             return servo
 
+    def change_id(self, old_id: int, new_id: int) -> Servo:
+        """Give a servo a new id (EEPROM item 3) and attach it under that id.
+
+        The WRITE is sent without waiting for its status packet (which may come from either id),
+        then the servo is pinged at its new id.
+
+        Raises
+        ------
+        DeviceError
+            Another servo already answers at ``new_id``.
+        DeviceTimeoutError
+            The servo does not answer at its new id.
+        """
+        old, new = check_servo_id(old_id), check_servo_id(new_id)
+        with self._lock:
+            servo = self.servo(old)
+            if new == old:
+                return servo
+            try:
+                model, _ = self._txrx(new, "PING", lambda p: self._ph.ping(p, new), conditions=False, retries=0)
+            except (DeviceTimeoutError, ProtocolError):
+                pass
+            else:
+                raise DeviceError(f"{self.port}: id {new} is already taken (model {model}); servo {old} keeps its id")
+            port = self._port()
+            try:
+                result = self._ph.writeTxOnly(port, old, servo.table.field("id").address, 1, [new])
+            except (serial.SerialException, OSError) as exc:
+                raise DeviceError(f"{self.port}: serial I/O failed during WRITE id on servo {old}: {exc}") from None
+            finally:
+                port.is_using = False
+            if result != sdk.COMM_SUCCESS:
+                raise DeviceError(f"{self.port}: WRITE id on servo {old} failed: {self._ph.getTxRxResult(result)}")
+            del self._servos[old]
+            return self.servo(new)  # the SDK flushes a late status packet before its next instruction
+
     @property
     def servos(self) -> dict[int, Servo]:
         """The attached servos by id (a copy)."""
@@ -757,7 +795,7 @@ class DynamixelBus:
             servo_id=s.id,
             model=s.model,
             angle_rad=float(t.ticks_to_angle(at("present_position"))),
-            goal_angle_rad=float(t.ticks_to_angle(at("goal_position") % t.ticks)),
+            goal_angle_rad=float(t.ticks_to_angle(at("goal_position"))),
             speed_rad_s=t.units_to_speed(at("present_speed")),
             load_fraction=t.load_to_fraction(at("present_load")),
             torque_limit_fraction=min(at("torque_limit"), 1023) / 1023.0,
