@@ -230,6 +230,17 @@ def test_overload_trips_the_alarm_shutdown(emu, port, clock):
     assert ping_answer(port, 2) == status_packet(2, 0)
 
 
+def test_overload_without_shutdown_is_cleared_by_rewriting_the_torque_limit(emu, port):
+    xfer(port, instruction_packet(1, WRITE, bytes([18, 0x04])), 6)  # Shutdown: overheating only
+    xfer(port, instruction_packet(1, WRITE, bytes([24, 1])), 6)
+    emu.set_external_load(1, 1.2)
+    assert ping_answer(port, 1) == status_packet(1, 0x20)
+    assert emu.register(1, "torque_limit") == 1023  # no shutdown
+    emu.set_external_load(1, 0.0)
+    assert ping_answer(port, 1) == status_packet(1, 0x20)  # still latched
+    assert xfer(port, instruction_packet(1, WRITE, bytes([34, 0xFF, 0x03])), 6) == status_packet(1, 0)
+
+
 def test_load_register_direction_bit(emu, port):
     xfer(port, instruction_packet(2, WRITE, bytes([24, 1])), 6)
     emu.set_external_load(2, -0.25)

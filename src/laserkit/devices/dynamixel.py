@@ -615,10 +615,13 @@ class DynamixelBus:
             absent id (12.7 s for all 254 ids with the default timeout).
         """
         found: dict[int, int] = {}
-        for i in ids:
-            sid = check_servo_id(i)
+        for sid in (check_servo_id(i) for i in ids):
+
+            def ping(p: _PortHandler, sid: int = sid) -> tuple[Any, int, int]:
+                return self._ph.ping(p, sid)
+
             try:
-                model, _ = self._txrx(sid, "PING", lambda p, s=sid: self._ph.ping(p, s), conditions=False, retries=0)
+                model, _ = self._txrx(sid, "PING", ping, conditions=False, retries=0)
             except (DeviceTimeoutError, ProtocolError):
                 continue
             found[sid] = int(model)

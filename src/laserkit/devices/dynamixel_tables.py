@@ -240,7 +240,7 @@ class ControlTable:
     @property
     def angle_range_rad(self) -> tuple[float, float]:
         """(angle of tick 0, angle of the last tick), rad."""
-        return self.ticks_to_angle(0), self.ticks_to_angle(self.ticks - 1)
+        return float(self.ticks_to_angle(0)), float(self.ticks_to_angle(self.ticks - 1))
 
     def angle_to_ticks(self, angle_rad: ArrayLike) -> NDArray[np.int64]:
         """Angles to goal-position ticks (nearest tick).

@@ -467,11 +467,11 @@ class EmulatedDynamixelBus(PtyDevice):
                 return ERRBIT_RANGE, None  # the emulator refuses to create an id clash
         return 0, new
 
-    def _commit(self, s: _Servo, new: bytearray) -> None:
+    def _commit(self, s: _Servo, new: bytearray, address: int, end: int) -> None:
         old_id = s.get("id")
-        old_limit = s.get("torque_limit") if s.table.has("torque_limit") else 0
         s.mem = new
-        if s.table.has("torque_limit") and s.get("torque_limit") != old_limit and s.get("torque_limit") > 0:
+        written = {f.name for f in s.table.fields_in(address, end)}
+        if "torque_limit" in written and s.get("torque_limit") > 0:
             s.overload = False  # "once error conditions are resolved and Torque Limit is changed to non-zero"
         new_id = s.get("id")
         if new_id != old_id:
@@ -481,7 +481,7 @@ class EmulatedDynamixelBus(PtyDevice):
     def _write(self, s: _Servo, address: int, data: bytes) -> int:
         err, new = self._check_write(s, address, data)
         if new is not None:
-            self._commit(s, new)
+            self._commit(s, new, address, address + len(data))
         return err
 
     # ------------------------------------------------------------------ packets
