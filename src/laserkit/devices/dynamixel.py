@@ -146,6 +146,31 @@ class _PortHandler(sdk.PortHandler):
                     select.select([fd], [], [], remaining_ms / 1000.0)
         return ser.read(length)
 
+    def drain(self, quiet_s: float, max_s: float) -> int:
+        """Discard incoming bytes until the line has been quiet for ``quiet_s`` (at most ``max_s``).
+
+        Used before retrying after a corrupted or mismatched status packet: a late answer to an
+        earlier instruction would otherwise be taken for the answer to the next one (the SDK
+        flushes its input only before sending). Returns the number of bytes discarded.
+        """
+        ser = self.ser
+        try:
+            fd = ser.fileno()
+        except (AttributeError, OSError, serial.SerialException):
+            fd = None
+        dropped = 0
+        deadline = time.monotonic() + max_s
+        while (left := deadline - time.monotonic()) > 0:
+            if fd is not None:
+                if not select.select([fd], [], [], min(quiet_s, left))[0]:
+                    break
+            else:  # pragma: no cover - not a posix port
+                time.sleep(min(quiet_s, left))
+                if ser.in_waiting == 0:
+                    break
+            dropped += len(ser.read(max(ser.in_waiting, 1)))
+        return dropped
+
 
 # ---------------------------------------------------------------------------- helpers
 def _le(value: int, size: int) -> list[int]:
@@ -472,12 +497,18 @@ class DynamixelBus:
         with self._lock:
             port = self._port()
             for attempt in range(n):
+                if attempt and corrupted:
+                    port.drain(quiet_s=self.answer_timeout_s / 2, max_s=2 * self.answer_timeout_s)
                 try:
                     value, result, error = call(port)
                 except (serial.SerialException, OSError) as exc:
                     raise DeviceError(
                         f"{self.port}: serial I/O failed during {what} on servo {servo_id}: {exc}"
                     ) from None
+                except IndexError:
+                    # The SDK's ping / readNByteTxRx index into the data without checking its
+                    # length: a late status packet of the same id (no data) makes them raise.
+                    value, result, error = None, sdk.COMM_RX_CORRUPT, 0
                 finally:
                     port.is_using = False  # the SDK leaves it set when a read raises
                 if result == sdk.COMM_SUCCESS:
@@ -659,8 +690,8 @@ class DynamixelBus:
     def change_id(self, old_id: int, new_id: int) -> Servo:
         """Give a servo a new id (EEPROM item 3) and attach it under that id.
 
-        The WRITE is sent without waiting for its status packet (which may come from either id),
-        then the servo is pinged at its new id.
+        The WRITE is sent without waiting for its status packet (which may come from either id);
+        the line is drained (about ``answer_timeout_s``), then the servo is pinged at its new id.
 
         Raises
         ------
@@ -690,7 +721,9 @@ class DynamixelBus:
             if result != sdk.COMM_SUCCESS:
                 raise DeviceError(f"{self.port}: WRITE id on servo {old} failed: {self._ph.getTxRxResult(result)}")
             del self._servos[old]
-            return self.servo(new)  # the SDK flushes a late status packet before its next instruction
+            # swallow the WRITE's status packet (from either id) before talking to the new id
+            port.drain(quiet_s=self.answer_timeout_s, max_s=4 * self.answer_timeout_s)
+            return self.servo(new)
 
     @property
     def servos(self) -> dict[int, Servo]:
