@@ -401,9 +401,11 @@ class LinkTiming:
         Wait for an answer before retransmitting.
     max_retries : int
         Retransmissions per command (after NAK, silence, or a missing DONE).
-    move_timeout_s : float
-        Bound on a whole motion command, first transmission to DONE. A moving RAPID task does not
-        read its serial port, so a motion whose ACK was lost is only answered when it ends.
+    max_move_s : float
+        Longest motion the robot may take, **robot** seconds. A moving RAPID task does not read
+        its serial port, so a motion whose ACK was lost is only answered when it ends: a motion
+        command is abandoned after ``ack_timeout_s * (max_retries + 1) + max_move_s * eta_scale``
+        of silence (PC seconds), or later if the robot's ETA says the move is longer.
     done_factor, done_margin_s : float
         After the ACK, wait ``eta * eta_scale * done_factor + done_margin_s`` for DONE before
         asking again (a duplicate: the robot re-reports, it does not move again).
@@ -417,14 +419,14 @@ class LinkTiming:
 
     ack_timeout_s: float = 0.5
     max_retries: int = 3
-    move_timeout_s: float = 30.0
+    max_move_s: float = 20.0
     done_factor: float = 1.5
     done_margin_s: float = 0.5
     eta_scale: float = 1.0
     max_reconnects: int = 1
 
     def __post_init__(self) -> None:
-        for key in ("ack_timeout_s", "move_timeout_s", "done_factor", "eta_scale"):
+        for key in ("ack_timeout_s", "max_move_s", "done_factor", "eta_scale"):
             v = _finite(getattr(self, key), f"LinkTiming {key}")
             if v <= 0:
                 raise InputError(f"LinkTiming {key} must be > 0, got {v}")
@@ -505,6 +507,14 @@ class _Command:
     def __post_init__(self) -> None:
         self.frame = encode_frame([str(self.seq), *self.fields])
         self.crc = crc16(self.frame[1:-6])
+
+
+@dataclass
+class _Request:
+    fields: list[str]
+    motion: bool
+    label: str
+    parse: Callable[[Frame, _Outcome], Any]
 
 
 @dataclass
@@ -595,7 +605,7 @@ class AbbLink:
         self._reader = FrameReader()
         self._seq = 0
         self._in_session = False
-        self._pending: _Command | None = None
+        self._pending: _Command | _Request | None = None
         self._closed = False
 
     # ------------------------------------------------------------------ public commands
@@ -679,14 +689,18 @@ class AbbLink:
 
     @property
     def pending(self) -> str | None:
-        """Label and sequence number of a command that timed out without a final answer, or None."""
-        return None if self._pending is None else f"{self._pending.label} (seq {self._pending.seq})"
+        """The command that failed without a final answer (label and sequence number), or None."""
+        p = self._pending
+        if p is None:
+            return None
+        return f"{p.label} (seq {p.seq})" if isinstance(p, _Command) else f"{p.label} (not sent yet)"
 
     def resume(self) -> Any:
         """Ask again about the command that timed out, with its own sequence number.
 
         If the controller executed it, it re-reports its answer; if it never received it, it
-        executes it now. Returns what the original call would have returned.
+        executes it now. A command that could not even be sent (its session HELLO failed) is sent
+        now. Returns what the original call would have returned.
 
         Raises
         ------
@@ -695,6 +709,8 @@ class AbbLink:
         """
         if self._pending is None:
             raise InputError("AbbLink.resume: no command is pending")
+        if isinstance(self._pending, _Request):
+            return self._perform(self._pending)
         return self._execute(self._pending)
 
     def reconnect(self) -> bool:
@@ -780,18 +796,22 @@ class AbbLink:
     def _command(self, fields: list[str], *, motion: bool, label: str, parse: _Parser) -> Any:
         if self._closed:
             raise DeviceError("ABB link: the link is closed")
-        if not self._in_session or self._seq >= SEQ_MAX - 1:
-            self.hello()
-        try:
-            return self._execute(self._make(fields, motion=motion, label=label, parse=parse))
-        except _NoSession:
-            # The controller restarted and lost its session: the command was refused, not run.
-            self._in_session = False
-            self.hello()
+        return self._perform(_Request(fields, motion, label, parse))
+
+    def _perform(self, req: _Request) -> Any:
+        for _ in range(2):
+            if not self._in_session or self._seq >= SEQ_MAX - 1:
+                try:
+                    self.hello()
+                except DeviceError:
+                    self._pending = req  # never sent: resume() sends it
+                    raise
             try:
-                return self._execute(self._make(fields, motion=motion, label=label, parse=parse))
+                return self._execute(self._make(req.fields, motion=req.motion, label=req.label, parse=req.parse))
             except _NoSession:
-                raise ProtocolError(f"ABB link: controller refuses {label} with NOSESSION right after HELLO") from None
+                # The controller restarted and lost its session: the command was refused, not run.
+                self._in_session = False
+        raise ProtocolError(f"ABB link: controller refuses {req.label} with NOSESSION right after HELLO")
 
     def _execute(self, cmd: _Command) -> Any:
         self._pending = cmd
@@ -808,8 +828,7 @@ class AbbLink:
     def _run(self, cmd: _Command) -> tuple[Frame, _Outcome]:
         t = self.timing
         start = self._clock()
-        budget = t.move_timeout_s if cmd.motion else t.ack_timeout_s * (t.max_retries + 1)
-        deadline = start + budget
+        deadline = start + t.ack_timeout_s * (t.max_retries + 1) + (t.max_move_s * t.eta_scale if cmd.motion else 0.0)
         retries = reconnects = 0
         acked = False
         eta_s: float | None = None
@@ -825,7 +844,7 @@ class AbbLink:
                     self.stats.timeouts += 1
                     state = "acknowledged, no DONE" if acked else "never acknowledged"
                     raise DeviceTimeoutError(
-                        f"ABB link: no answer to {cmd.label} (seq {cmd.seq}) within {budget:.2f} s and "
+                        f"ABB link: no answer to {cmd.label} (seq {cmd.seq}) within {now - start:.2f} s and "
                         f"{retries} retransmissions ({state}); the controller may be disconnected or stopped; "
                         f"resume() asks again without executing twice"
                     )
@@ -849,7 +868,7 @@ class AbbLink:
                 self._reopen_port()
                 first = True
                 continue
-            for f in frames:
+            for k, f in enumerate(frames):
                 if f.seq != cmd.seq and not (f.seq == 0 and f.verb == "NAK" and not acked):
                     self.stats.stale_frames += 1
                     continue
@@ -860,8 +879,10 @@ class AbbLink:
                     acked = True
                     eta_s = _arg_float(f, 1, "eta_s") if len(f.args) > 1 else None
                     if cmd.motion:
-                        wait = (eta_s or 0.0) * t.eta_scale * t.done_factor + t.done_margin_s
-                        resend_at = self._clock() + max(wait, t.ack_timeout_s)
+                        now = self._clock()
+                        wait = max((eta_s or 0.0) * t.eta_scale * t.done_factor + t.done_margin_s, t.ack_timeout_s)
+                        resend_at = now + wait
+                        deadline = max(deadline, resend_at + t.ack_timeout_s * (t.max_retries - retries + 1))
                 elif f.verb == "NAK":
                     self.stats.naks += 1
                     reason = f.args[0] if f.args else "?"
@@ -878,6 +899,7 @@ class AbbLink:
                         pass  # the next read fails too and reopens the port
                     resend_at = self._clock() + t.ack_timeout_s
                 elif f.verb == "DONE":
+                    self.stats.stale_frames += len(frames) - k - 1  # late duplicates read with it
                     return f, _Outcome(retries, eta_s, self._clock() - start)
                 elif f.verb == "ERR":
                     reason = f.args[0] if f.args else "?"
