@@ -462,7 +462,7 @@ class LinkStats:
     reconnects: int = 0
     """Reopenings of the serial port."""
     sessions: int = 0
-    """HELLOs that opened a session."""
+    """HELLOs completed (opening or re-joining the session)."""
 
     def as_dict(self) -> dict[str, int]:
         return asdict(self)
@@ -586,6 +586,7 @@ class AbbLink:
         if not isinstance(self.timing, LinkTiming):
             raise InputError(f"AbbLink timing: expected a LinkTiming, got {type(self.timing).__name__}")
         self._clock = clock
+        self._reopen: Callable[[], Any] | None
         if isinstance(port, str):
             url = port
             self.url: str | None = url
