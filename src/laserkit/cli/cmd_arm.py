@@ -27,7 +27,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     a.add_argument("y", type=float, metavar="Y", help="target y, mm")
     a.add_argument("z", type=float, metavar="Z", help="target z, mm")
     a.add_argument("--theta1-deg", type=float, default=None, metavar="A",
-                   help="hold the free joint (theta1 of the published arm) at A degrees")
+                   help="hold the free joint at A degrees (theta1 of the published arm; an arm file's free_joint)")
     _arm_flag(a)
     add_json_flag(a)
     a.set_defaults(func=run_aim)
