@@ -60,6 +60,10 @@ CALIB_CRITERIA = (200, 1e-12)
 INTRINSIC_NAMES = ("fx_px", "fy_px", "cx_px", "cy_px", "k1", "k2", "p1", "p2", "k3")
 #: Fewest views a calibration accepts.
 MIN_IMAGES = 3
+#: The board normals of the views must spread over at least this angle (degrees): views that
+#: are all parallel to each other (e.g. all fronto-parallel) leave the focal length unobservable
+#: (Zhang 2000) while OpenCV still returns a camera, with small but meaningless deviations.
+MIN_TILT_SPREAD_DEG = 5.0
 
 
 def _criteria() -> tuple[int, int, float]:
@@ -269,6 +273,7 @@ def calibrate_camera(
             del dets[worst]
             continue
         break
+    _require_tilt_spread(poses)
     allres = np.concatenate(res)
     rms = float(np.sqrt(np.mean(np.sum(allres**2, axis=1))))
     return CalibrationResult(
@@ -284,6 +289,16 @@ def calibrate_camera(
         fix_k3=fix_k3,
         board=board,
     )
+
+
+def _require_tilt_spread(poses: Sequence[Pose]) -> None:
+    normals = np.array([p.R[:, 2] for p in poses])
+    cosines = np.clip(normals @ normals.T, -1.0, 1.0)
+    spread = float(np.degrees(np.arccos(cosines.min())))
+    if spread < MIN_TILT_SPREAD_DEG:
+        raise CalibrationError(f"the board is (nearly) parallel in all {len(poses)} views (normals within "
+                               f"{spread:.1f} deg of each other): the focal length cannot be determined; "
+                               "tilt the board by 20-45 degrees about different axes")
 
 
 def _require_views(n: int, need: int, rejected: Sequence[Rejection]) -> None:
