@@ -427,10 +427,18 @@ def calibrate_stereo(
         raise InputError(f"min_pairs: at least {MIN_IMAGES} pairs are needed, got {min_pairs}")
     size_r = image_size_right or image_size_left
     opts = {"fix_k3": fix_k3, "outlier_factor": outlier_factor, "outlier_min_px": outlier_min_px, "board": board}
-    lcal = left_calibration or calibrate_camera([d for d in left_detections if d is not None], image_size_left,
-                                                rejected=left_rejected, camera_name="left", **opts)
-    rcal = right_calibration or calibrate_camera([d for d in right_detections if d is not None], size_r,
-                                                 rejected=right_rejected, camera_name="right", **opts)
+    cals = {}
+    for side, given, dets, size, rej in (("left", left_calibration, left_detections, image_size_left, left_rejected),
+                                         ("right", right_calibration, right_detections, size_r, right_rejected)):
+        if given is not None:
+            cals[side] = given
+            continue
+        try:
+            cals[side] = calibrate_camera([d for d in dets if d is not None], size, rejected=rej, camera_name=side,
+                                          **opts)
+        except CalibrationError as exc:
+            raise CalibrationError(f"{side} camera: {exc}") from None
+    lcal, rcal = cals["left"], cals["right"]
     lwhy = {r.image: r.reason for r in list(left_rejected) + list(lcal.images_rejected)}
     rwhy = {r.image: r.reason for r in list(right_rejected) + list(rcal.images_rejected)}
     left_names = [r.image for r in left_rejected]
