@@ -177,7 +177,7 @@ def test_chessboard_detected_where_truth_says():
 def test_classic_fallback_when_sb_fails(monkeypatch):
     sc = stereo_scenes()[1]
     img = rendered_pairs()[0][1]
-    monkeypatch.setattr(boards_mod, "_find_sb", lambda gray, size: None)
+    monkeypatch.setattr(boards_mod, "_find_sb", lambda gray, size, exhaustive=False: None)
     det = detect_board(img, BOARD)
     assert det.method == "classic"
     _, px, _ = board_corners(sc, "board", "left")

@@ -9,7 +9,9 @@ Detection of a chessboard (:func:`detect_board`):
 
 1. ``cv2.findChessboardCornersSB`` (the sector-based detector, robust to blur and noise);
 2. where it fails, ``cv2.findChessboardCorners`` (the classic quad detector: on the real
-   data set of the project SB finds only 6 boards of 14, the classic detector all 14);
+   data set of the project SB finds only 5 boards of 14, the classic detector all 14), and
+   where that fails too, SB again with ``CALIB_CB_EXHAUSTIVE`` (6 of 14 on the real set, but
+   0.6 s instead of 0.2 s per 1152x768 image);
 3. in both cases the corners are then refined by ``cv2.cornerSubPix`` with a window scaled to
    the board's smallest corner spacing in the image. SB's own subpixel estimate (even with
    ``CALIB_CB_ACCURACY``) is 0.05-0.2 px off the true corners on rendered and real images,
@@ -401,12 +403,12 @@ def _find_classic(gray: NDArray[np.uint8], size: tuple[int, int], fast: bool = F
     return c.reshape(-1, 2).astype(np.float64) if ok and c is not None else None
 
 
-def _find_sb(gray: NDArray[np.uint8], size: tuple[int, int]) -> NDArray | None:
+def _find_sb(gray: NDArray[np.uint8], size: tuple[int, int], exhaustive: bool = False) -> NDArray | None:
     import cv2
 
-    # EXHAUSTIVE finds 6 of the 14 real boards (5 without, 2 with NORMALIZE_IMAGE); ACCURACY is
-    # not asked for since the corners are refined by cornerSubPix anyway.
-    ok, c = cv2.findChessboardCornersSB(gray, size, flags=cv2.CALIB_CB_EXHAUSTIVE)
+    # ACCURACY is not asked for since the corners are refined by cornerSubPix anyway.
+    flags = cv2.CALIB_CB_EXHAUSTIVE if exhaustive else 0
+    ok, c = cv2.findChessboardCornersSB(gray, size, flags=flags)
     return c.reshape(-1, 2).astype(np.float64) if ok and c is not None else None
 
 
@@ -489,6 +491,9 @@ def _detect_chessboard(gray: NDArray[np.uint8], board: Chessboard, label: str,
     corners, method = _find_sb(gray, size), "sb"
     if corners is None:
         corners, method = _find_classic(gray, size), "classic"
+    if corners is None:
+        # The exhaustive SB search costs 3 times the plain one: only as the last resort.
+        corners, method = _find_sb(gray, size, exhaustive=True), "sb"
     if corners is None:
         raise BoardNotFoundError(label, _diagnose_chessboard(gray, board))
     if _board_continues(gray, corners, board):

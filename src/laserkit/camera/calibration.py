@@ -49,6 +49,7 @@ __all__ = [
     "calibration_statistics",
     "plot_residuals",
     "residual_figure_png",
+    "atomic_write_bytes",
     "CALIB_CRITERIA",
     "INTRINSIC_NAMES",
     "MIN_IMAGES",
@@ -373,7 +374,9 @@ def save_calibration(result: CalibrationResult, path: str | os.PathLike[str]) ->
     return save_camera(result.camera, path, extra={"calibration": calibration_statistics(result)})
 
 
-def _atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
+def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically (the bytes twin of ``laserkit._fileio.atomic_write_text``,
+    where it belongs)."""
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
@@ -444,5 +447,5 @@ def plot_residuals(result: CalibrationResult, path: str | os.PathLike[str], *, t
     mean corner noise; arrows that swirl or grow toward the border mean a distortion model too
     weak for the lens (try ``fix_k3=False``) or a board that is not flat.
     """
-    return _atomic_write_bytes(path, residual_figure_png(result, title=title, arrow_scale=arrow_scale))
+    return atomic_write_bytes(path, residual_figure_png(result, title=title, arrow_scale=arrow_scale))
 

@@ -32,6 +32,7 @@ EXIT_DEVICE = 4
 _COMMAND_MODULES = (
     "laserkit.cli.cmd_demo",
     "laserkit.cli.cmd_render",
+    "laserkit.cli.cmd_calibrate",
 )
 
 
