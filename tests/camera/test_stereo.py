@@ -197,7 +197,7 @@ def test_epipolar_distance_zero_for_true_points_and_known_offset():
 def test_stereo_calibration_recovers_rig(stereo_result):
     """Ten rendered pairs at 400-1500 mm, corner noise about 0.03 px (RMS 0.04 px).
 
-    Tolerances: the rotation and translation errors over five seeds of this set were
+    Tolerances: the rotation and translation errors over four random sets of poses were
     0.01-0.03 deg and 0.01-0.03 mm (baseline within 0.01 mm); we allow about 3 times that. A
     rotation error of 0.1 deg would move a point at the image border by 1 px, far above
     the noise; 0.1 mm is 0.1 % of the baseline. Intrinsics: within 4 standard deviations of the
@@ -247,7 +247,7 @@ def test_rectification_puts_corners_on_the_same_row(stereo_result, right_detecti
     assert np.all(view[20, :, :] == [0, 255, 0])   # a line
     gray = rectified_side_by_side(rig, left_img[:, :, 0], right_img[:, :, 0])
     assert gray.shape == (480, 1280, 3)
-    with pytest.raises(InputError, match="right image: image is 320x240 px"):
+    with pytest.raises(InputError, match="right image is 320x240 px, the right camera's images are 640x480"):
         rectified_side_by_side(rig, left_img, right_img[::2, ::2])
     with pytest.raises(InputError, match="alpha"):
         rectify(rig, alpha=2.0)

@@ -35,7 +35,7 @@ import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Union
+from typing import Any
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -230,7 +230,8 @@ class CharucoBoard:
                 "marker_mm": self.marker_mm, "dictionary": self.dictionary, "legacy": self.legacy}
 
 
-Board = Union[Chessboard, CharucoBoard]  # noqa: UP007 - a runtime alias
+#: Either kind of calibration board.
+Board = Chessboard | CharucoBoard
 
 
 def parse_board_size(text: str, what: str = "--board") -> tuple[int, int]:

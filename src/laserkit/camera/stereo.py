@@ -27,7 +27,7 @@ flags (its default, ``CALIB_FIX_INTRINSIC``, keeps the intrinsics given):
    The joint estimate shares one board pose between the two images of a pair, which
    constrains the intrinsics better than either camera alone: on rendered pairs (two webcams,
    90 mm baseline, 10 poses at 400-1500 mm) fixing the monocular intrinsics left R off by
-   0.08-0.14 deg and T by up to 1.1 mm, refining brought them to 0.01-0.03 deg and 0.03 mm.
+   0.08-0.14 deg and T by up to 1.2 mm, refining brought them to 0.01-0.03 deg and 0.03 mm.
 
 ``refine_intrinsics=False`` keeps the monocular intrinsics (``CALIB_FIX_INTRINSIC``): use it
 when each camera was calibrated on many more views than the pairs provide (pass the results
@@ -46,7 +46,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from laserkit._fileio import atomic_write_text, dump_yaml, load_yaml_mapping
-from laserkit.camera.boards import Board, Chessboard, Detection, Rejection, check_same_size, detect_boards
+from laserkit.camera.boards import Board, Chessboard, Detection, Rejection, detect_boards
 from laserkit.camera.calibration import (
     MIN_IMAGES,
     CalibrationResult,
@@ -658,7 +658,9 @@ def rectified_side_by_side(rig: StereoRig, left: NDArray, right: NDArray, *, lin
         if a.dtype != np.uint8 or a.ndim not in (2, 3) or (a.ndim == 3 and a.shape[2] != 3):
             raise InputError(f"rectified_side_by_side: {name} image must be uint8 (H, W) or (H, W, 3), "
                              f"got {a.dtype} {a.shape}")
-        check_same_size((a.shape[1], a.shape[0]), cam.size, f"{name} image", f"the {name} camera")
+        if (a.shape[1], a.shape[0]) != cam.size:
+            raise InputError(f"rectified_side_by_side: {name} image is {a.shape[1]}x{a.shape[0]} px, the {name} "
+                             f"camera's images are {cam.size[0]}x{cam.size[1]}")
         imgs.append(cv2.cvtColor(a, cv2.COLOR_GRAY2RGB) if a.ndim == 2 else a)
     rl, rr = rect.remap(imgs[0], imgs[1])
     out = np.hstack([rl, rr])
