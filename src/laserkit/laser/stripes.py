@@ -387,28 +387,38 @@ def _profiles(frames: NDArray, axis: int, background: NDArray | None) -> NDArray
 
 
 # ---------------------------------------------------------------------------------- noise
+def _grouped_median(d: NDArray[np.int64]) -> float:
+    """Median of non-negative integers ``|I[k+1] - I[k]|``, interpolated inside its histogram bin
+    (bin k covers [k - 1/2, k + 1/2), bin 0 covers [0, 1/2)): the plain median of integer data
+    moves in steps of one count, a factor of 2 for noise around 1 DN."""
+    hist = np.bincount(d)
+    cum = np.cumsum(hist)
+    half = d.size / 2.0
+    k = int(np.searchsorted(cum, half))
+    below = float(cum[k - 1]) if k > 0 else 0.0
+    lo, width = (0.0, 0.5) if k == 0 else (k - 0.5, 1.0)
+    return lo + width * (half - below) / float(hist[k])
+
+
 def _noise_of_profiles(X: NDArray[np.float32], F: int, integer: bool) -> NDArray[np.float64]:
     """Robust pixel-noise sigma of each frame of a profile array (L, F * N), shape (F,).
 
-    ``integer``: X holds integers (DN); the median then comes from a histogram (4 times faster
-    than a partition) and is at least 0.5 (quantisation).
+    MAD of first differences along the profiles: ``1.4826 * median|d| / sqrt(2)``. Integer
+    data (``integer``, or floats that hold integers) use the grouped median of a histogram
+    (also 4 times faster than a partition) and are floored at 0.5 (quantisation).
     """
     L, M = X.shape
     N = M // F
     step = max(1, N // 128)  # about 128 profiles per frame are plenty for a median
     sub = X.reshape(L, F, N)[:, :, ::step]
     d = np.abs(sub[1:] - sub[:-1]).transpose(1, 0, 2).reshape(F, -1)
+    integer = integer or bool(np.all(d == np.round(d)) and d.max(initial=0.0) < 2**20)
     if integer:
-        med = np.empty(F)
-        for f in range(F):  # over frames only: one histogram each
-            hist = np.bincount(d[f].astype(np.int64))
-            med[f] = np.searchsorted(np.cumsum(hist), (d.shape[1] + 1) / 2.0)
+        med = np.array([_grouped_median(d[f].astype(np.int64)) for f in range(F)])  # a loop over frames only
     else:
         med = np.median(d, axis=1).astype(np.float64)
-    # MAD of differences of two independent samples: sigma = 1.4826 * median|d| / sqrt(2).
     sigma = 1.4826 / np.sqrt(2.0) * med
     if integer:
-        # Below half a count the median of |d| is 0: quantisation sets the floor.
         return np.maximum(sigma, 0.5)
     scale = np.abs(sub).reshape(L, F, -1).max(axis=(0, 2)).astype(np.float64)
     return np.maximum(sigma, 1e-6 * np.maximum(scale, np.finfo(np.float32).tiny))
@@ -552,7 +562,7 @@ def _measure(win: NDArray[np.float64], sat: NDArray[np.bool_], p: StripeParams, 
     J = np.arange(n)[None, :]
     # Brightest raw sample within +-1 of the detection; the first saturated one when saturated.
     sat_near = sat[:, h - 1: h + 2]
-    is_sat = sat_near.any(axis=1)
+    is_sat = np.asarray(sat_near.any(axis=1), bool)
     m = h - 1 + np.where(is_sat, np.argmax(sat_near, axis=1), np.argmax(win[:, h - 1: h + 2], axis=1))
     # Plateau: the run of saturated samples containing m.
     left_ns = ~sat & (J <= m[:, None])
