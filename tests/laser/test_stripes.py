@@ -16,6 +16,7 @@ import pytest
 from laserkit.camera import mono_camera
 from laserkit.errors import InputError
 from laserkit.geometry import Pose, rot_x, rot_y, rot_z
+from laserkit.laser import stripes
 from laserkit.laser.stripes import (
     METHODS,
     REASONS,
@@ -215,6 +216,8 @@ def test_input_errors():
         extract_stripe(np.zeros((2, 50), np.uint8))
     with pytest.raises(InputError, match=r"expected shape \(F, H, W\)"):
         extract_stripe_batch(img)
+    with pytest.raises(InputError, match="at least one frame"):
+        extract_stripe_batch(np.zeros((0, 40, 50), np.uint8))
     with pytest.raises(InputError, match=r"background: expected shape \(40, 50\) or \(3, 40, 50\)"):
         extract_stripe_batch(np.zeros((3, 40, 50), np.uint8), background=np.zeros((2, 40, 50), np.uint8))
 
@@ -421,7 +424,9 @@ def test_background_frame_removes_ambient_structure():
 
 
 # ---------------------------------------------------------------------------------- batch
-def test_batch_matches_single_frames():
+@pytest.mark.parametrize("chunk_pixels", [1 << 20, 1])  # one chunk; one frame per chunk
+def test_batch_matches_single_frames(chunk_pixels, monkeypatch):
+    monkeypatch.setattr(stripes, "_BATCH_PIXELS", chunk_pixels)
     rd = rendered("boxes")
     frames = np.stack([rd.image(p, seed=s) for s, p in enumerate((60, 120, 400))])
     bg = rd.background()

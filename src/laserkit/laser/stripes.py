@@ -59,7 +59,7 @@ float field: a value is never made up.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -90,6 +90,7 @@ brighter than the kept one but away from the line through the neighbouring profi
 crossing inside the search window), e.g. glare or a lit surface rather than a stripe.
 """
 
+_BATCH_PIXELS = 1 << 20
 _CHANNELS = {"r": 0, "g": 1, "b": 2, "red": 0, "green": 1, "blue": 2}
 _FWHM_PER_SIGMA = 2.0 * np.sqrt(2.0 * np.log(2.0))
 
@@ -332,6 +333,11 @@ class StripeResult:
         return np.column_stack([self.u_px[self.valid], self.v_px[self.valid]])
 
 
+def _clip(a: NDArray, lo: ArrayLike, hi: ArrayLike) -> NDArray:
+    """``np.clip`` without its per-call overhead (about 35 us in numpy 2.x, 15 calls a frame)."""
+    return np.minimum(np.maximum(a, lo), hi)
+
+
 # ---------------------------------------------------------------------------------- input layout
 def _channel_index(channel: int | str | None, shape: tuple[int, ...], name: str) -> int | None:
     if channel is None:
@@ -539,8 +545,8 @@ def _half_max_crossings(P: NDArray[np.float64], m: NDArray[np.intp], level: NDAr
     jl = n - 1 - np.argmax(left[:, ::-1], axis=1)
     jr = np.argmax(right, axis=1)
     ok = left[k, jl] & right[k, jr]
-    jl_c = np.clip(jl, 0, n - 2)
-    jr_c = np.clip(jr, 1, n - 1)
+    jl_c = _clip(jl, 0, n - 2)
+    jr_c = _clip(jr, 1, n - 1)
     a, b = P[k, jl_c], P[k, jl_c + 1]
     c, d = P[k, jr_c], P[k, jr_c - 1]
     if log:
@@ -578,8 +584,8 @@ def _measure(win: NDArray[np.float64], sat: NDArray[np.bool_], p: StripeParams, 
     off = np.ceil(0.75 * np.where(ok, xr - xl, 2.0)).astype(np.intp) + 1
     lj = np.floor(xl).astype(np.intp) - off
     rj = np.ceil(xr).astype(np.intp) + off
-    left = (win[k, np.clip(lj, 0, n - 1)] + win[k, np.clip(lj - 1, 0, n - 1)] + win[k, np.clip(lj - 2, 0, n - 1)]) / 3
-    right = (win[k, np.clip(rj, 0, n - 1)] + win[k, np.clip(rj + 1, 0, n - 1)] + win[k, np.clip(rj + 2, 0, n - 1)]) / 3
+    left = (win[k, _clip(lj, 0, n - 1)] + win[k, _clip(lj - 1, 0, n - 1)] + win[k, _clip(lj - 2, 0, n - 1)]) / 3
+    right = (win[k, _clip(rj, 0, n - 1)] + win[k, _clip(rj + 1, 0, n - 1)] + win[k, _clip(rj + 2, 0, n - 1)]) / 3
     # The mean of both flanks when they agree within their noise, else the lower one (the
     # other may lie on a second stripe or a brighter surface).
     agree = np.abs(left - right) < 4.0 * noise / np.sqrt(3.0)
@@ -606,7 +612,7 @@ def _three_point(P: NDArray[np.float64], m: NDArray[np.intp], floor: NDArray[np.
         a, b, c = np.log(np.maximum(a, fl)), np.log(b), np.log(np.maximum(c, fl))
     den = a - 2.0 * b + c
     peak = den < 0
-    return np.clip(np.where(peak, 0.5 * (a - c) / np.where(peak, den, -1.0), 0.0), -0.5, 0.5)
+    return _clip(np.where(peak, 0.5 * (a - c) / np.where(peak, den, -1.0), 0.0), -0.5, 0.5)
 
 
 def _cog(P: NDArray[np.float64], x0: NDArray[np.float64], half: NDArray[np.float64], iters: int
@@ -615,33 +621,45 @@ def _cog(P: NDArray[np.float64], x0: NDArray[np.float64], half: NDArray[np.float
     J = np.arange(P.shape[1], dtype=np.float64)[None, :]
     x = x0.copy()
     for _ in range(iters):
-        w = np.clip(half[:, None] + 0.5 - np.abs(J - x[:, None]), 0.0, 1.0) * P
+        w = _clip(half[:, None] + 0.5 - np.abs(J - x[:, None]), 0.0, 1.0) * P
         s = w.sum(axis=1)
         ok = s > 0
         x_new = np.where(ok, (w * J).sum(axis=1) / np.where(ok, s, 1.0), x)
-        x = np.clip(x_new, x - 1.0, x + 1.0)
+        x = _clip(x_new, x - 1.0, x + 1.0)
     return x
 
 
-def _steger(P: NDArray[np.float64], x0: NDArray[np.float64], sigma: NDArray[np.float64], iters: int
+def _steger(P: NDArray[np.float64], m: NDArray[np.intp], sigma: NDArray[np.float64], iters: int
             ) -> tuple[NDArray[np.float64], NDArray[np.bool_]]:
-    """Zero of the first derivative of the Gaussian-smoothed profile (Newton from x0), and
-    whether the second derivative there is negative (a ridge)."""
-    J = np.arange(P.shape[1], dtype=np.float64)[None, :]
-    s2 = (sigma * sigma)[:, None]
+    """Zero of the first derivative of the Gaussian-smoothed profile, by Newton's method from the
+    sample m, and whether the second derivative there is negative (a ridge).
+
+    Works on a sub-window of the kernel's reach (4 sigma + 1) around m (3 times fewer samples
+    than the whole window for typical stripes).
+    """
+    K, n = P.shape
+    R = int(min(n // 2, np.ceil(4.0 * float(sigma.max(initial=1.0)) + 2.0)))
+    idx = _clip(m[:, None] + np.arange(-R, R + 1)[None, :], 0, n - 1)
+    Q = P[np.arange(K)[:, None], idx]
+    # A sample clipped to the window's end carries no information: weight 0.
+    Q = np.where(idx == m[:, None] + np.arange(-R, R + 1)[None, :], Q, 0.0)
+    J = np.arange(-R, R + 1, dtype=np.float64)[None, :]
+    inv_s2 = 1.0 / (sigma * sigma)
     reach = (4.0 * sigma + 1.0)[:, None]
-    x = x0.copy()
-    ridge = np.ones(x.shape, bool)
+    x = np.zeros(K)  # offset from m
+    ridge = np.ones(K, bool)
     for _ in range(iters):
         t = J - x[:, None]  # sample position relative to the evaluation point
-        g = np.exp(-0.5 * t * t / s2) * (np.abs(t) <= reach)
-        # d/dx of sum_j P_j G(x - j): G'(x - j) = -(x - j)/s^2 G = t/s^2 G.
-        r1 = (P * (t * g)).sum(axis=1) / s2[:, 0]
-        r2 = (P * ((t * t / s2 - 1.0) * g)).sum(axis=1) / s2[:, 0]
+        tt = t * t * inv_s2[:, None]
+        g = np.exp(-0.5 * tt) * (np.abs(t) <= reach)
+        # d/dx of sum_j Q_j G(x - j): G'(x - j) = -(x - j)/s^2 G = t/s^2 G; G'' = (t^2/s^2 - 1)/s^2 G.
+        gq = g * Q
+        r1 = (gq * t).sum(axis=1)
+        r2 = (gq * (tt - 1.0)).sum(axis=1)
         ridge = r2 < 0
         step = np.where(ridge, -r1 / np.where(ridge, r2, -1.0), 0.0)
-        x = x + np.clip(step, -1.0, 1.0)
-    return x, ridge
+        x = x + _clip(step, -1.0, 1.0)
+    return m + x, ridge
 
 
 def _saturated_centre(c: _Peaks, idx: NDArray[np.intp], noise: NDArray[np.float64]
@@ -658,17 +676,24 @@ def _saturated_centre(c: _Peaks, idx: NDArray[np.intp], noise: NDArray[np.float6
     Pi = c.P[idx]
     top = c.peak[idx]
     n = Pi.shape[1]
-    J = np.arange(n)[None, :]
-    side = ((J >= lo[:, None] - 3) & (J < lo[:, None])) | ((J > hi[:, None]) & (J <= hi[:, None] + 3))
+    # The 3 samples on each side of the plateau.
+    j = np.concatenate([lo[:, None] - np.arange(3, 0, -1)[None, :], hi[:, None] + np.arange(1, 4)[None, :]], axis=1)
+    inside = (j >= 0) & (j < n)
+    jc = _clip(j, 0, n - 1)
+    r = np.arange(idx.size)[:, None]
+    v = Pi[r, jc]
     floor = np.maximum(3.0 * noise[idx], 0.005 * top)[:, None]
-    use = side & (Pi > floor) & ~c.sat[idx]
-    left_n = (use & (J < lo[:, None])).sum(axis=1)
-    right_n = (use & (J > hi[:, None])).sum(axis=1)
-    x = (J - centre[:, None]).astype(np.float64)
-    y = np.log(np.where(use, Pi, 1.0) / np.maximum(top, 1e-30)[:, None])
-    w = np.where(use, (Pi / np.maximum(top, 1e-30)[:, None]) ** 2, 0.0)  # var(log P) ~ sigma^2 / P^2
-    S = [(w * x**e).sum(axis=1) for e in range(5)]
-    T = [(w * y * x**e).sum(axis=1) for e in range(3)]
+    use = inside & (v > floor) & ~c.sat[idx][r, jc]
+    left_n = use[:, :3].sum(axis=1)
+    right_n = use[:, 3:].sum(axis=1)
+    x = j - centre[:, None]
+    x2 = x * x
+    rel = np.where(use, v, 1.0) / np.maximum(top, 1e-30)[:, None]
+    y = np.log(rel)
+    w = np.where(use, rel * rel, 0.0)  # var(log P) ~ sigma^2 / P^2
+    wx, wx2 = w * x, w * x2
+    S = [w.sum(axis=1), wx.sum(axis=1), wx2.sum(axis=1), (wx2 * x).sum(axis=1), (wx2 * x2).sum(axis=1)]
+    T = [(w * y).sum(axis=1), (wx * y).sum(axis=1), (wx2 * y).sum(axis=1)]
     A = np.stack([np.stack([S[0], S[1], S[2]], -1), np.stack([S[1], S[2], S[3]], -1),
                   np.stack([S[2], S[3], S[4]], -1)], -2)
     good = (left_n >= 1) & (right_n >= 1) & (left_n + right_n >= 3)
@@ -701,9 +726,9 @@ def _subpixel(c: _Peaks, method: str, p: StripeParams, noise: NDArray[np.float64
         x = _cog(P, x0, half, p.cog_iterations)
     else:  # steger
         fw = np.where(c.ok_width, c.width, 2.0)
-        sigma = np.clip(p.steger_sigma * fw / _FWHM_PER_SIGMA, p.steger_min_sigma_px,
+        sigma = _clip(p.steger_sigma * fw / _FWHM_PER_SIGMA, p.steger_min_sigma_px,
                         max(p.steger_min_sigma_px, p.max_width_px / 2))
-        x, _ = _steger(P, m.astype(np.float64), sigma, p.steger_iterations)
+        x, _ = _steger(P, m, sigma, p.steger_iterations)
     sat = np.flatnonzero(c.is_sat)
     if sat.size:
         if method == "argmax":
@@ -751,8 +776,10 @@ def _select(col: NDArray[np.intp], pos: NDArray[np.float64], score: NDArray[np.f
         primary = np.full(M, np.nan)
         primary[col[brightest]] = pos[brightest]
         single = np.where(n_per == 1, primary, np.nan)
-        ref_single = _nan_running_median(single.reshape(F, N), p.track_window).ravel()
-        ref_primary = _nan_running_median(primary.reshape(F, N), p.track_window).ravel()
+        # The line's expected position: the running median of the unambiguous profiles, where
+        # there are some, else of the brightest candidates.
+        both = _nan_running_median(np.concatenate([single.reshape(F, N), primary.reshape(F, N)]), p.track_window)
+        ref_single, ref_primary = both[:F].ravel(), both[F:].ravel()
         ref = np.where(np.isfinite(ref_single), ref_single, ref_primary)
         near = np.abs(pos - ref[col]) <= p.max_jump_px
         chosen = _first_per_group(col, np.lexsort((-score, ~near, col)))
@@ -804,7 +831,7 @@ def _extract(frames: NDArray, method: str, axis: int, background: NDArray | None
     rows, cols, score = _detect(X, np.repeat(thr, N), p)
     h = min(p.half_window, L - 1)
     off = np.arange(-h, h + 1)
-    ridx = np.clip(rows[:, None] + off[None, :], 0, L - 1)
+    ridx = _clip(rows[:, None] + off[None, :], 0, L - 1)
     win = X[ridx, cols[:, None]].astype(np.float64)
     if sat_level is not None:
         f, n = cols // N, cols % N
@@ -813,9 +840,12 @@ def _extract(frames: NDArray, method: str, axis: int, background: NDArray | None
     else:
         sat = np.zeros(win.shape, bool)
     c = _measure(win, sat, p, noise[cols // N])
-    x = _subpixel(c, method, p, noise[cols // N])
-    pos = rows + (x - h)
+    # Subpixel centres of the stripes that can be kept; the peak sample (plateau centre) of the
+    # too wide ones, which are only reported.
     keep = np.flatnonzero(c.ok_width)
+    pos = rows + (0.5 * (c.plat_lo + c.plat_hi) - h)
+    kc = _Peaks(*(getattr(c, f.name)[keep] for f in fields(_Peaks)))
+    pos[keep] = rows[keep] + (_subpixel(kc, method, p, noise[cols[keep] // N]) - h)
     chosen_k, short, brighter_k = _select(cols[keep], pos[keep], score[keep].astype(np.float64),
                                           c.width[keep], F, N, p)
     chosen = keep[chosen_k]
@@ -930,6 +960,8 @@ def extract_stripe_batch(
         ``threshold`` of shape (F,); ``candidates.frame`` says which frame.
     """
     a = _mono(frames, "frames", channel, 3)
+    if a.shape[0] == 0:
+        raise InputError(f"frames: expected at least one frame, got shape {a.shape}")
     bg = None
     if background is not None:
         b = np.asarray(background)
@@ -938,5 +970,16 @@ def extract_stripe_batch(
         if bg.shape[1:] != a.shape[1:] or bg.shape[0] not in (1, a.shape[0]):
             raise InputError(f"background: expected shape {a.shape[1:]} or {a.shape}, got {bg.shape}")
         bg = np.broadcast_to(bg, a.shape)
-    out, cands, noise, thr = _extract(a, method, axis, bg, params or StripeParams())
-    return StripeResult(**out, candidates=cands, noise=noise, threshold=thr, method=method, axis=axis)
+    # Chunks of about 1 Mpx: the float32 working arrays of a chunk stay in cache (a 16-frame
+    # 640x480 stack at once is 20 % slower than chunks of 3 frames).
+    F = a.shape[0]
+    step = max(1, _BATCH_PIXELS // (a.shape[1] * a.shape[2]))
+    parts = [_extract(a[i: i + step], method, axis, None if bg is None else bg[i: i + step],
+                      params or StripeParams()) for i in range(0, F, step)]
+    out = {k: np.concatenate([q[0][k] for q in parts]) for k in parts[0][0]}
+    cs = [q[1] for q in parts]
+    cands = StripeCandidates(np.concatenate([c.frame + i * step for i, c in enumerate(cs)]),
+                             np.concatenate([c.profile for c in cs]), np.concatenate([c.position_px for c in cs]),
+                             np.concatenate([c.peak for c in cs]), np.concatenate([c.reason for c in cs]))
+    return StripeResult(**out, candidates=cands, noise=np.concatenate([q[2] for q in parts]),
+                        threshold=np.concatenate([q[3] for q in parts]), method=method, axis=axis)
