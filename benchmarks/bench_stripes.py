@@ -119,15 +119,19 @@ class _Rendered:
         return expose(self.base[:, :, None].astype(np.float32), self.scene.sensor, np.random.default_rng(seed))
 
     def score(self, res: StripeResult) -> dict[str, float]:
-        e = (res.position_px - self.truth_v)[self.good & res.valid]
+        """Errors of the correct detections (within 1 px of the truth) in the evaluated columns,
+        the fraction of those columns detected correctly, and the wrong detections: valid
+        columns more than 1 px from their truth, or with no truth in the column or its neighbours."""
+        err = res.position_px - self.truth_v
+        ok = self.good & res.valid & (np.abs(err) <= 1.0)
+        e = err[ok]
         lit = self.count > 0
         near = np.isfinite(self.truth_v) & res.valid
         return {
             "rms_px": float(np.sqrt(np.mean(e**2))) if e.size else float("nan"),
             "max_px": float(np.abs(e).max()) if e.size else float("nan"),
-            "detection": float(np.count_nonzero(self.good & res.valid) / max(np.count_nonzero(self.good), 1)),
-            # valid columns more than 1 px from the truth, or where no column within 1 has any
-            "wrong": int(np.count_nonzero(np.abs(res.position_px[near] - self.truth_v[near]) > 1.0)
+            "detection": float(np.count_nonzero(ok) / max(np.count_nonzero(self.good), 1)),
+            "wrong": int(np.count_nonzero(np.abs(err[near]) > 1.0)
                          + np.count_nonzero(res.valid & ~(np.convolve(lit, np.ones(3), mode="same") > 0))),
             "columns": int(np.count_nonzero(self.good)),
         }
@@ -162,10 +166,10 @@ def _pooled(rd: _Rendered, method: str, peak_dn: float, seeds: Sequence[int], ba
         rows.append((rd.score(res), res))
     sc = [r for r, _ in rows]
     n = np.array([r["columns"] * r["detection"] for r in sc])
-    rms = np.array([r["rms_px"] for r in sc])
+    rms = np.nan_to_num(np.array([r["rms_px"] for r in sc]))
     return {
-        "rms_px": float(np.sqrt(np.sum(n * rms**2) / max(n.sum(), 1))),
-        "max_px": float(max(r["max_px"] for r in sc)),
+        "rms_px": float(np.sqrt(np.sum(n * rms**2) / n.sum())) if n.sum() else float("nan"),
+        "max_px": float(np.nanmax([r["max_px"] for r in sc])) if n.sum() else float("nan"),
         "detection": float(np.mean([r["detection"] for r in sc])),
         "wrong": int(sum(r["wrong"] for r in sc)),
         "saturated": float(np.mean([res.saturated[res.valid].mean() if res.valid.any() else 0.0 for _, res in rows])),
@@ -276,7 +280,8 @@ def run(*, quick: bool = False, scale: float = 1.0, methods: Sequence[str] = MET
 def _cell(r: dict[str, Any]) -> str:
     det = f"{100 * r['detection']:.0f}%"
     wrong = f", {r['wrong']} wrong" if r["wrong"] else ""
-    return f"{r['rms_px']:.3f} / {r['max_px']:.2f} ({det}{wrong})"
+    err = "-" if not np.isfinite(r["rms_px"]) else f"{r['rms_px']:.3f} / {r['max_px']:.2f}"
+    return f"{err} ({det}{wrong})"
 
 
 def _table(rows: list[dict[str, Any]], col_key: str, col_fmt: Callable[[Any], str], methods: Sequence[str]) -> str:
@@ -294,8 +299,9 @@ def format_markdown(res: dict[str, Any]) -> str:
     """The Markdown tables of a :func:`run` result."""
     methods = list(dict.fromkeys(r["method"] for r in res["by_scene"]))
     H, W = res["image"]
-    out = [f"Cells: RMS / max error (px) against the exact truth, detection rate (and columns more than 1 px "
-           f"off the line, if any); {res['noise_draws']} noise draw(s) pooled; {W}x{H} frames.", ""]
+    out = [f"Cells: RMS / max error (px) against the exact truth, of the columns found within 1 px of it; the "
+           f"share of columns found so (and wrong detections: more than 1 px off, or where there is no line); "
+           f"{res['noise_draws']} noise draw(s) pooled; {W}x{H} frames.", ""]
     out += [f"### By scene (normal stripe, peak {res['realistic_peak_dn']:.0f} DN)", "",
             _table(res["by_scene"], "scene", str, methods), ""]
     fw = {r["width"]: r["fwhm_px"] for r in res["by_width"] if r["method"] == "cog"}

@@ -263,6 +263,7 @@ ACCURACY = {  # method: RMS bound (px) on every scene
     "gaussian": 0.05,
     "cog": 0.05,
     "steger": 0.05,
+    "auto": 0.05,
 }
 
 
@@ -296,8 +297,8 @@ def test_single_step_steger_has_peak_locking_bias():
 
 
 @pytest.mark.parametrize("width, methods", [
-    ({"thickness_mm": 0.05, "blur_px": 0.3}, ("gaussian", "cog")),   # FWHM ~1.1 px
-    ({"thickness_mm": 6.0}, ("steger", "cog")),                      # FWHM ~6 px
+    ({"thickness_mm": 0.05, "blur_px": 0.3}, ("gaussian", "cog", "auto")),   # FWHM ~1.1 px
+    ({"thickness_mm": 6.0}, ("steger", "cog", "auto")),                      # FWHM ~6 px
 ])
 def test_accuracy_thin_and_wide_stripes(width, methods):
     rd = rendered("flat", **width)

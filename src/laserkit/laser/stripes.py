@@ -32,8 +32,8 @@ Methods (``method=``):
     Vertex of the parabola through the brightest raw sample and its two neighbours.
 ``gaussian``
     The same on the logarithm of the background-subtracted samples (exact for Gaussian
-    stripes, the profile of a laser sheet); falls back to ``parabola`` where a neighbour is not
-    above the background.
+    stripes, the profile of a laser sheet); a neighbour below the noise level (the far side of a
+    one-pixel stripe) is raised to it.
 ``cog``
     Centre of gravity of the background-subtracted profile in a window of half-width
     ``cog_window`` times the measured FWHM, re-centred on its own estimate until it stops moving
@@ -47,6 +47,10 @@ Methods (``method=``):
     is iterated (``steger_iterations``): Steger's single step from the pixel centre leaves a
     peak-locking bias of about ``x**3 / s**2`` (x the offset from the pixel centre, s the smoothed
     stripe's sigma; up to 0.07 px for typical stripes), which Newton's iteration removes.
+    On stripes of about one pixel (FWHM < 1.8 px) the samples alias and ``gaussian`` is better.
+``auto`` (the default)
+    Per stripe: ``gaussian`` below ``auto_fwhm_px`` of measured width, ``steger`` above (the
+    crossover of their errors under noise); the best of both at every width.
 
 Saturated stripes (a plateau at the sensor's full scale): every method but ``argmax`` starts at
 the plateau's centre and refines it on the unsaturated edges: a Gaussian (a parabola in the
@@ -77,8 +81,8 @@ __all__ = [
     "extract_stripe_batch",
 ]
 
-METHODS = ("argmax", "parabola", "gaussian", "cog", "steger")
-"""Subpixel methods, from the crudest to the most accurate."""
+METHODS = ("argmax", "parabola", "gaussian", "cog", "steger", "auto")
+"""Subpixel methods, from the crudest to the most accurate (see the module docstring)."""
 
 REASONS = ("weaker", "off_track", "short_run", "too_wide")
 """Why a candidate was rejected:
@@ -139,6 +143,8 @@ class StripeParams:
         Smallest Gaussian sigma of ``steger``, px.
     steger_iterations : int
         Newton iterations of ``steger`` from the pixel centre (1 is Steger's single step).
+    auto_fwhm_px : float
+        ``auto`` uses ``gaussian`` for stripes narrower than this (FWHM, px), else ``steger``.
     """
 
     min_snr: float = 6.0
@@ -156,6 +162,7 @@ class StripeParams:
     steger_sigma: float = 1.2
     steger_min_sigma_px: float = 1.2
     steger_iterations: int = 2
+    auto_fwhm_px: float = 1.8
 
     def __post_init__(self) -> None:
         def num(key: str, lo: float, lo_open: bool = False, allow_none: bool = False) -> None:
@@ -193,6 +200,7 @@ class StripeParams:
         num("steger_sigma", 0.0, lo_open=True)
         num("steger_min_sigma_px", 0.3)
         integer("steger_iterations", 1)
+        num("auto_fwhm_px", 0.0)
 
     @property
     def nms_radius(self) -> int:
@@ -724,11 +732,18 @@ def _subpixel(c: _Peaks, method: str, p: StripeParams, noise: NDArray[np.float64
         half = np.maximum(p.cog_window * fw, 1.5)
         x0 = m + _three_point(P, m)
         x = _cog(P, x0, half, p.cog_iterations)
-    else:  # steger
+    else:  # steger, auto
         fw = np.where(c.ok_width, c.width, 2.0)
-        sigma = _clip(p.steger_sigma * fw / _FWHM_PER_SIGMA, p.steger_min_sigma_px,
-                        max(p.steger_min_sigma_px, p.max_width_px / 2))
-        x, _ = _steger(P, m, sigma, p.steger_iterations)
+        thin = (fw < p.auto_fwhm_px) if method == "auto" else np.zeros(m.shape, bool)
+        x = np.empty(m.shape)
+        t, w = np.flatnonzero(thin), np.flatnonzero(~thin)
+        x[t] = m[t] + _three_point(P[t], m[t], noise[t])
+        sigma = _clip(p.steger_sigma * fw[w] / _FWHM_PER_SIGMA, p.steger_min_sigma_px,
+                      max(p.steger_min_sigma_px, p.max_width_px / 2))
+        x[w], ridge = _steger(P[w], m[w], sigma, p.steger_iterations)
+        # Not a ridge where Newton ended (r'' >= 0: a flat or noisy top): the 3-point estimate.
+        nr = w[~ridge]
+        x[nr] = m[nr] + _three_point(P[nr], m[nr], noise[nr])
     sat = np.flatnonzero(c.is_sat)
     if sat.size:
         if method == "argmax":
@@ -883,7 +898,7 @@ def _extract(frames: NDArray, method: str, axis: int, background: NDArray | None
 
 def extract_stripe(
     image: ArrayLike,
-    method: str = "steger",
+    method: str = "auto",
     *,
     axis: int = 0,
     background: ArrayLike | None = None,
@@ -897,7 +912,8 @@ def extract_stripe(
     image : array_like, shape (H, W) or (H, W, 3)
         uint8, uint16 or float; a colour image (RGB) needs ``channel``.
     method : str
-        One of :data:`METHODS` (see the module docstring); ``steger`` is the most accurate.
+        One of :data:`METHODS` (see the module docstring); ``auto`` (Steger's, or the
+        Gaussian 3-point fit on stripes of about a pixel) is the most accurate.
     axis : int
         0: the stripe runs across the image and each column gets a row ``v``; 1: the stripe
         runs down the image and each row gets a column ``u``.
@@ -934,7 +950,7 @@ def extract_stripe(
 
 def extract_stripe_batch(
     frames: ArrayLike,
-    method: str = "steger",
+    method: str = "auto",
     *,
     axis: int = 0,
     background: ArrayLike | None = None,
