@@ -215,7 +215,7 @@ class StripeParams:
         return int(np.ceil(1.5 * self.max_width_px)) + 3
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # holds arrays: identity equality
 class StripeCandidates:
     """Peaks that were found but not used, one entry per peak.
 
@@ -254,7 +254,7 @@ class StripeCandidates:
         return int(self.profile.shape[0])
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)  # holds arrays: identity equality
 class StripeResult:
     """Stripe centre of every profile of an image (shape (N,)) or a stack of frames (shape (F, N)).
 
@@ -342,7 +342,7 @@ class StripeResult:
 
 
 def _clip(a: NDArray, lo: ArrayLike, hi: ArrayLike) -> NDArray:
-    """``np.clip`` without its per-call overhead (about 35 us in numpy 2.x, 15 calls a frame)."""
+    """``np.clip`` without its wrapper's overhead (10 us against 6.5 us a call on small arrays)."""
     return np.minimum(np.maximum(a, lo), hi)
 
 
