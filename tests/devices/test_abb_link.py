@@ -138,7 +138,10 @@ def test_reader_and_decoder_never_crash_and_keep_intact_frames(frames, garbage, 
                 pass
         pos += c
     for ln in r.feed(stream[pos:]):
-        got.append(decode_frame(ln))
+        try:
+            got.append(decode_frame(ln))
+        except FrameError:  # trailing garbage may form a line of its own
+            pass
     assert got == sent
 
 

@@ -12,7 +12,8 @@ sampling on the pixel grid would alias and bias spot and stripe centres, so it i
 analytically: a laser's footprint on a locally flat surface is Gaussian in image coordinates,
 and its convolution with the PSF and the pixel box (variance 1/12 px^2) is Gaussian too,
 evaluated at the pixel centre (see :meth:`Beam.irradiance`). Where a laser falls across a
-surface edge or a shadow, ``sensor.laser_samples``^2 rays per pixel integrate the pixel box.
+surface edge or a depth discontinuity, where that local model breaks down,
+``sensor.laser_samples``^2 rays per pixel integrate the pixel box instead.
 
 Signal units: the expected fraction of the full well, i.e. ``albedo * E / saturation_mw_mm2``
 per channel for white light, and times the channel's spectral response for a laser.
@@ -318,25 +319,46 @@ def render(scene: Scene, camera: str | None = None, *, seed: int | None = None) 
     idx = idx.reshape(H, s, W, s)[:, s // 2, :, s // 2]
     zdir = model.ray_map(s)[s // 2 :: s, s // 2 :: s, 2]
     near_px = near.reshape(H, s, W, s).any(axis=(1, 3))
-    if scene.lasers and sensor.laser_samples > s and near_px.any():
-        las, near_px = _laser_refine(scene, cam, las, near_px, sensor.laser_samples, psf_var)
-    sig = blur(base, sensor.blur_sigma_px) + las
     depth = (t * zdir).astype(np.float32)
+    if scene.lasers and sensor.laser_samples > s and near_px.any():
+        edges = near_px & _geometry_edges(idx, depth)
+        if edges.any():
+            las = _laser_refine(scene, cam, las, edges, sensor.laser_samples, psf_var)
+    sig = blur(base, sensor.blur_sigma_px) + las
     rng = np.random.default_rng(_mix_seed(scene.seed if seed is None else seed, scene, cam.name))
     image = expose(sig, sensor, rng)
     return Rendering(image, sig, las, depth, idx.astype(np.int16), near_px, cam)
 
 
-def _laser_refine(scene: Scene, cam: SceneCamera, las: NDArray, near_px: NDArray, ls: int, psf_var: float
-                  ) -> tuple[NDArray, NDArray]:
-    """Laser light at the pixels near it, averaged over ls x ls rays per pixel (integrating the
-    pixel box exactly across surface edges and shadow boundaries), pre-filtered by the PSF."""
+def _geometry_edges(idx: NDArray, depth: NDArray, rel_jump: float = 0.005) -> NDArray[np.bool_]:
+    """Pixels next to a change of surface or a depth discontinuity (dilated by 2 px): there the
+    pre-filtered laser light, which assumes a locally flat surface, is replaced by an
+    integration over the pixel."""
     import cv2
 
+    e = np.zeros(idx.shape, bool)
+    for axis in (0, 1):
+        a = np.diff(idx, axis=axis) != 0
+        with np.errstate(invalid="ignore"):
+            dz = np.abs(np.diff(depth, axis=axis))
+            ref = np.minimum(np.delete(depth, -1, axis=axis), np.delete(depth, 0, axis=axis))
+            a |= ~(dz <= rel_jump * ref)  # also true where either side sees nothing (inf)
+        if axis == 0:
+            e[:-1] |= a
+            e[1:] |= a
+        else:
+            e[:, :-1] |= a
+            e[:, 1:] |= a
+    return cv2.dilate(e.astype(np.uint8), np.ones((5, 5), np.uint8)).astype(bool)
+
+
+def _laser_refine(scene: Scene, cam: SceneCamera, las: NDArray, mask: NDArray, ls: int, psf_var: float
+                  ) -> NDArray:
+    """Laser light at the masked pixels, averaged over ls x ls rays per pixel (integrating the
+    pixel box exactly across surface edges and shadow boundaries), pre-filtered by the PSF."""
     model = cam.model
     R = cam.world_from_cam.R
-    near_px = cv2.dilate(near_px.astype(np.uint8), np.ones((3, 3), np.uint8)).astype(bool)
-    vv, uu = np.nonzero(near_px)
+    vv, uu = np.nonzero(mask)
     C = las.shape[2]
     offs = (np.arange(ls) + 0.5) / ls - 0.5
     ou, ov = np.meshgrid(offs, offs)
@@ -346,7 +368,7 @@ def _laser_refine(scene: Scene, cam: SceneCamera, las: NDArray, near_px: NDArray
     _, l2, _, _, _ = _shade_blocks(no_lamps, cam.center_mm, dirs, View(model, R, max(psf_var, 1e-6), 1.0 / ls))
     las = las.copy()
     las[vv, uu] = l2.reshape(-1, ls * ls, C).mean(axis=1)
-    return las, near_px
+    return las
 
 
 def _mix_seed(seed: int, scene: Scene, camera_name: str) -> list[int]:
