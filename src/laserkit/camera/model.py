@@ -206,6 +206,24 @@ class CameraModel:
         d = self.distort_normalized(xy)
         return np.column_stack([self.fx * d[:, 0] + self.cx, self.fy * d[:, 1] + self.cy])
 
+    def project_raw(self, points_cam: NDArray[np.float64]) -> NDArray[np.float64]:
+        """:meth:`project` without validation, for inner loops of solvers.
+
+        ``points_cam`` must be a float (N, 3) array with z > 0; nothing is checked.
+        """
+        z = points_cam[:, 2]
+        x = points_cam[:, 0] / z
+        y = points_cam[:, 1] / z
+        k1, k2, p1, p2, k3 = self.dist
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+        yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+        out = np.empty((points_cam.shape[0], 2))
+        out[:, 0] = self.fx * xd + self.cx
+        out[:, 1] = self.fy * yd + self.cy
+        return out
+
     def project_jacobian(self, points_cam: ArrayLike) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """Pixels and their derivative with respect to the 3D point.
 

@@ -13,6 +13,7 @@ from laserkit.geometry.rotations import (
     matrix_from_euler,
     matrix_from_rotvec,
     orthonormalize,
+    rodrigues,
     rot_x,
     rot_y,
     rot_z,
@@ -45,6 +46,7 @@ __all__ = [
     "euler_from_matrix",
     "rotation_angle",
     "orthonormalize",
+    "rodrigues",
     "rotation_between",
     "skew",
 ]

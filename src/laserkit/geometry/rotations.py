@@ -13,6 +13,7 @@ __all__ = [
     "rot_y",
     "rot_z",
     "matrix_from_rotvec",
+    "rodrigues",
     "rotvec_from_matrix",
     "matrix_from_euler",
     "euler_from_matrix",
@@ -41,6 +42,28 @@ def rot_z(angle_rad: float) -> NDArray[np.float64]:
 def matrix_from_rotvec(rotvec: ArrayLike) -> NDArray[np.float64]:
     """3x3 matrix from a rotation vector (axis times angle in radians), shape (3,)."""
     return Rotation.from_rotvec(as_vector(rotvec, 3, "rotvec")).as_matrix()
+
+
+def rodrigues(rotvec: NDArray[np.float64]) -> NDArray[np.float64]:
+    """3x3 matrix of a rotation vector (3,) or a batch (N, 3) -> (N, 3, 3), by Rodrigues' formula.
+
+    No validation; scipy's ``Rotation`` costs ~10 us of overhead per call, which matters in the
+    inner loops of small solvers that call this thousands of times per frame.
+    """
+    r = np.asarray(rotvec, dtype=np.float64)
+    single = r.ndim == 1
+    r = r.reshape(-1, 3)
+    th = np.linalg.norm(r, axis=1)
+    small = th < 1e-8
+    safe = np.where(small, 1.0, th)
+    s = np.where(small, 1.0, np.sin(th) / safe)   # sin(th)/th
+    c = np.where(small, 0.5, (1.0 - np.cos(th)) / (safe * safe))  # (1 - cos th)/th^2
+    x, y, z = r[:, 0], r[:, 1], r[:, 2]
+    K = np.zeros((r.shape[0], 3, 3))
+    K[:, 0, 1], K[:, 0, 2], K[:, 1, 0] = -z, y, z
+    K[:, 1, 2], K[:, 2, 0], K[:, 2, 1] = -x, -y, x
+    R = np.eye(3)[None] + s[:, None, None] * K + c[:, None, None] * (K @ K)
+    return R[0] if single else R
 
 
 def rotvec_from_matrix(R: ArrayLike) -> NDArray[np.float64]:
