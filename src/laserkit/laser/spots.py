@@ -307,7 +307,7 @@ def refine_centre(
     u, v = float(u0), float(v0)
     # Width from the area above half maximum, in a first window.
     ri = int(np.ceil(window_radius_px)) if window_radius_px else 8
-    for _ in range(3):
+    for _ in range(6):  # grow the window until it holds the spot (blooms reach the 60 px cap)
         a0, a1 = max(int(round(v)) - ri, 0), min(int(round(v)) + ri + 1, H)
         b0, b1 = max(int(round(u)) - ri, 0), min(int(round(u)) + ri + 1, W)
         if a1 - a0 < 5 or b1 - b0 < 5:
@@ -559,6 +559,12 @@ def detect_spots(
         chan = patch[:, :, _CH[c]].astype(np.float64)
         brightness = float(chan.max() - np.median(chan))
         color_ratio = peak / max(brightness, 1e-9)
+        # A saturated spot of the other colour can show this colour's excess in its core (its
+        # own channel clips while ours keeps rising): the stronger excess names the colour.
+        others = [o for o in COLOURS if o != c]
+        pf = patch.astype(np.float32)
+        own_ex = float((pf[:, :, _CH[c]] - 0.5 * (pf.sum(axis=2) - pf[:, :, _CH[c]])).max())
+        other_ex = max(float((pf[:, :, _CH[o]] - 0.5 * (pf.sum(axis=2) - pf[:, :, _CH[o]])).max()) for o in others)
         reason = None
         if peak < p.min_peak_dn:
             reason = f"peak {peak:.1f} DN below {p.min_peak_dn:g} DN"
@@ -568,6 +574,8 @@ def detect_spots(
             reason = f"elongated (axis ratio {elong:.1f} > {p.max_elongation:g}): streak or reflection"
         elif color_ratio < p.min_color_ratio and not saturated:
             reason = f"not {c} enough (colour excess {color_ratio:.2f} of brightness): white light or glare"
+        elif other_ex > own_ex:
+            reason = f"part of a {others[0]} spot (its {others[0]} excess is stronger)"
         if reason:
             rejected.append(Rejection(u, v, c, reason))
             continue

@@ -23,6 +23,7 @@ from __future__ import annotations
 import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -31,8 +32,9 @@ from scipy.spatial.transform import Rotation
 
 from laserkit.camera import CameraModel
 from laserkit.errors import EstimationError, InputError
-from laserkit.geometry import Plane, Pose, rodrigues
+from laserkit.geometry import Plane, Pose
 from laserkit.laser.spots import Spot
+from laserkit.markers._batch import BatchModel, batch_lm
 from laserkit.markers._solve import levenberg_marquardt
 from laserkit.markers.rig import BeamRig
 from laserkit.markers.subject import AssignedSpot, SubjectView, estimate_subject, solve_subject_paper
@@ -93,58 +95,108 @@ def _hits(o: NDArray, b: NDArray, n: NDArray, d: float) -> NDArray | None:
     return o + t[:, None] * b
 
 
-def joint_residuals(
-    x: NDArray, cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, obs: Observations, cam2: CameraModel | None = None,
-) -> NDArray[np.float64]:
-    """Normalised reprojection residuals of all observations for parameters ``x`` (9,).
+def _rotvec_matrix(r: NDArray) -> NDArray:
+    """Rodrigues for one rotation vector with scalar maths (the solver's hot path)."""
+    x, y, z = float(r[0]), float(r[1]), float(r[2])
+    th2 = x * x + y * y + z * z
+    if th2 < 1e-16:
+        s, c = 1.0, 0.5
+    else:
+        th = th2**0.5
+        s, c = np.sin(th) / th, (1.0 - np.cos(th)) / th2
+    return np.array([
+        [1.0 - c * (y * y + z * z), c * x * y - s * z, c * x * z + s * y],
+        [c * x * y + s * z, 1.0 - c * (x * x + z * z), c * y * z - s * x],
+        [c * x * z - s * y, c * y * z + s * x, 1.0 - c * (x * x + y * y)],
+    ])
 
-    Returns an array of infinities when a beam would miss the wall or a spot fall behind a
-    camera (the solver rejects such steps).
-    """
-    m = obs.count() * 2
-    bad = np.full(m, np.inf)
-    if not np.all(np.isfinite(x)):
-        return bad
-    n = normal_from_angles(x[0], x[1])
-    d = float(x[2])
-    R = rodrigues(x[3:6])
-    T = x[6:9]
-    out = []
-    idx, uv, sig = obs.c1_own
-    if len(idx):
-        X = _hits(rig1.origins[idx], rig1.directions[idx], n, d)
-        if X is None or np.any(X[:, 2] <= 0):
+
+class _Problem:
+    """The joint model's observations packed into arrays once, so that a residual evaluation
+    is a handful of vectorised operations (it runs thousands of times per frame)."""
+
+    def __init__(self, cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, obs: Observations,
+                 cam2: CameraModel | None = None) -> None:
+        self.cam1, self.cam2 = cam1, cam2
+        i1, uv1, s1 = obs.c1_own
+        i2, uv2, s2 = obs.c1_other
+        self.o_own, self.b_own = rig1.origins[i1], rig1.directions[i1]
+        self.o_oth, self.b_oth = rig2.origins[i2], rig2.directions[i2]
+        self.uv_c1 = np.vstack([uv1.reshape(-1, 2), uv2.reshape(-1, 2)])
+        self.w_c1 = 1.0 / np.concatenate([s1, s2])[:, None]
+        self.n1 = len(i1)
+        self.fused = obs.c2_own is not None or obs.c2_other is not None
+        if self.fused:
+            if cam2 is None:
+                raise InputError("fused observations need camera 2's model")
+            j1, vv1, t1 = obs.c2_own if obs.c2_own is not None else _empty()
+            j2, vv2, t2 = obs.c2_other if obs.c2_other is not None else _empty()
+            self.o_c2own, self.b_c2own = rig2.origins[j1], rig2.directions[j1]
+            self.o_c2oth, self.b_c2oth = rig1.origins[j2], rig1.directions[j2]
+            self.uv_c2 = np.vstack([vv1.reshape(-1, 2), vv2.reshape(-1, 2)])
+            self.w_c2 = 1.0 / np.concatenate([t1, t2])[:, None]
+            self.m1 = len(j1)
+        self.size = 2 * (self.uv_c1.shape[0] + (self.uv_c2.shape[0] if self.fused else 0))
+
+    def residuals(self, x: NDArray) -> NDArray:
+        bad = np.full(self.size, np.inf)
+        if not np.all(np.isfinite(x)):
             return bad
-        out.append(((cam1.project_raw(X) - uv) / sig[:, None]).ravel())
-    idx, uv, sig = obs.c1_other
-    if len(idx):
-        X = _hits(rig2.origins[idx] @ R.T + T, rig2.directions[idx] @ R.T, n, d)
-        if X is None or np.any(X[:, 2] <= 0):
+        cx_, sx_, cy_, sy_ = np.cos(x[0]), np.sin(x[0]), np.cos(x[1]), np.sin(x[1])
+        n = np.array([sy_, -sx_ * cy_, cx_ * cy_])
+        d = float(x[2])
+        R = _rotvec_matrix(x[3:6])
+        T = x[6:9]
+        O = np.vstack([self.o_own, self.o_oth @ R.T + T])
+        B = np.vstack([self.b_own, self.b_oth @ R.T])
+        nb = B @ n
+        if nb.min() <= 1e-9:
             return bad
-        out.append(((cam1.project_raw(X) - uv) / sig[:, None]).ravel())
-    if obs.c2_own is not None or obs.c2_other is not None:
-        if cam2 is None:
-            raise InputError("fused observations need camera 2's model")
+        t = (d - O @ n) / nb
+        X = O + t[:, None] * B
+        if t.min() <= 0 or X[:, 2].min() <= 0:
+            return bad
+        r1 = ((self.cam1.project_raw(X) - self.uv_c1) * self.w_c1).ravel()
+        if not self.fused:
+            return r1
         n2 = R.T @ n
         d2 = d - float(n @ T)
         if d2 <= 0:
             return bad
-        if obs.c2_own is not None and len(obs.c2_own[0]):
-            idx, uv, sig = obs.c2_own
-            X = _hits(rig2.origins[idx], rig2.directions[idx], n2, d2)
-            if X is None or np.any(X[:, 2] <= 0):
+        parts = []
+        if self.m1:
+            nb2 = self.b_c2own @ n2
+            if nb2.min() <= 1e-9:
                 return bad
-            out.append(((cam2.project_raw(X) - uv) / sig[:, None]).ravel())
-        if obs.c2_other is not None and len(obs.c2_other[0]):
-            idx, uv, sig = obs.c2_other
-            X1 = _hits(rig1.origins[idx], rig1.directions[idx], n, d)
-            if X1 is None:
+            t2 = (d2 - self.o_c2own @ n2) / nb2
+            if t2.min() <= 0:
                 return bad
-            X = (X1 - T) @ R
-            if np.any(X[:, 2] <= 0):
+            parts.append(self.o_c2own + t2[:, None] * self.b_c2own)
+        if len(self.o_c2oth):
+            nb3 = self.b_c2oth @ n
+            if nb3.min() <= 1e-9:
                 return bad
-            out.append(((cam2.project_raw(X) - uv) / sig[:, None]).ravel())
-    return np.concatenate(out) if out else np.zeros(0)
+            t3 = (d - self.o_c2oth @ n) / nb3
+            if t3.min() <= 0:
+                return bad
+            parts.append((self.o_c2oth + t3[:, None] * self.b_c2oth - T) @ R)
+        X2 = np.vstack(parts)
+        if X2[:, 2].min() <= 0:
+            return bad
+        r2 = ((self.cam2.project_raw(X2) - self.uv_c2) * self.w_c2).ravel()  # type: ignore[union-attr]
+        return np.concatenate([r1, r2])
+
+
+def joint_residuals(
+    x: NDArray, cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, obs: Observations, cam2: CameraModel | None = None,
+) -> NDArray[np.float64]:
+    """Normalised reprojection residuals of all observations for parameters ``x`` (9,):
+    camera 1's image first (its own beams, then camera 2's), then camera 2's (fused).
+
+    Returns an array of infinities when a beam would miss the wall or a spot fall behind a
+    camera (the solver rejects such steps).
+    """
+    return _Problem(cam1, rig1, rig2, obs, cam2).residuals(x)
 
 
 @dataclass(frozen=True)
@@ -205,51 +257,80 @@ class ObjectiveView:
         }
 
 
-def _rotation_grid(n: NDArray, max_tilt_deg: float = 75.0, step_deg: float = 12.0,
-                   roll_step_deg: float = 15.0) -> NDArray[np.float64]:
-    """Rotations (G, 3, 3) whose z axis spans a cap of directions around ``n`` and every roll."""
-    e1 = np.array([1.0, 0.0, 0.0]) - n[0] * n
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(n, e1)
-    axes = [n]
+@lru_cache(maxsize=4)
+def _canonical_grid(max_tilt_deg: float, step_deg: float, roll_step_deg: float) -> NDArray[np.float64]:
+    """Rotations (G, 3, 3) whose z axis spans a cap around +z, with every roll about that axis."""
+    axes = [np.array([0.0, 0.0, 1.0])]
     for tilt in np.arange(step_deg, max_tilt_deg + 1e-9, step_deg):
         k = max(int(round(360.0 * np.sin(np.radians(tilt)) / step_deg)), 3)
-        for az in np.arange(k) * 2 * np.pi / k:
-            t = np.radians(tilt)
-            axes.append(np.cos(t) * n + np.sin(t) * (np.cos(az) * e1 + np.sin(az) * e2))
-    out = []
-    for a in axes:
-        ref = e1 - (e1 @ a) * a
-        ref /= np.linalg.norm(ref)
-        for roll in np.radians(np.arange(0.0, 360.0, roll_step_deg)):
-            x = np.cos(roll) * ref + np.sin(roll) * np.cross(a, ref)
-            out.append(np.column_stack([x, np.cross(a, x), a]))
-    return np.array(out)
+        t = np.radians(tilt)
+        az = np.arange(k) * 2 * np.pi / k
+        axes += list(np.column_stack([np.sin(t) * np.cos(az), np.sin(t) * np.sin(az), np.full(k, np.cos(t))]))
+    a = np.array(axes)  # (A, 3)
+    ref = np.array([1.0, 0.0, 0.0]) - a[:, :1] * a  # x projected off each axis
+    ref /= np.linalg.norm(ref, axis=1, keepdims=True)
+    side = np.cross(a, ref)
+    rolls = np.radians(np.arange(0.0, 360.0, roll_step_deg))
+    x = np.cos(rolls)[None, :, None] * ref[:, None, :] + np.sin(rolls)[None, :, None] * side[:, None, :]
+    z = np.broadcast_to(a[:, None, :], x.shape)
+    y = np.cross(z, x)
+    R = np.stack([x, y, z], axis=-1).reshape(-1, 3, 3)
+    R.setflags(write=False)
+    return R
+
+
+def _rotation_grid(n: NDArray, max_tilt_deg: float = 75.0, step_deg: float = 12.5,
+                   roll_step_deg: float = 15.0) -> NDArray[np.float64]:
+    """Rotations (G, 3, 3) whose z axis spans a cap of directions around the wall normal ``n``
+    and every roll: the canonical grid carried into the wall's frame."""
+    e1 = np.array([1.0, 0.0, 0.0]) - n[0] * n
+    e1 /= np.linalg.norm(e1)
+    R_1w = np.column_stack([e1, np.cross(n, e1), n])
+    return R_1w[None] @ _canonical_grid(max_tilt_deg, step_deg, roll_step_deg)
 
 
 def _grid_poses(P: NDArray, o: NDArray, b: NDArray, n: NDArray, d: float, grid: NDArray, keep: int = 3
-                ) -> list[tuple[NDArray, NDArray, float]]:
-    """Best poses of a rotation grid for one assignment: for each rotation R the translation
-    that best puts the beams through the wall points is linear (points-to-lines least squares),
-    so the whole grid is scored at once; returns the ``keep`` best (R, T, cost mm^2)."""
-    m = np.einsum("gij,kj->gki", grid, b)  # (G, K, 3) beam directions in camera 1
-    v = P[None] - np.einsum("gij,kj->gki", grid, o)  # (G, K, 3)
-    eye = np.eye(3)
-    proj = eye[None, None] - m[..., :, None] * m[..., None, :]  # (G, K, 3, 3)
-    A = proj.sum(axis=1)
-    c = np.einsum("gkij,gkj->gi", proj, v)
+                ) -> list[list[tuple[NDArray, NDArray, float]]]:
+    """Best poses of a rotation grid for assignments sharing the same beams.
+
+    For each rotation R the translation that best puts the beams through the wall points is
+    linear (points-to-lines least squares: ``sum_k (I - m_k m_k^T) (P_k - R o_k - T) = 0`` with
+    ``m_k = R b_k``), so the whole grid is scored at once for every assignment; the matrix of
+    that system depends only on the beams, not on which spots are assigned to them.
+
+    Parameters
+    ----------
+    P : ndarray, shape (H, K, 3)
+        Wall points of the spots for H assignments of the same K beams.
+    o, b : ndarray, shape (K, 3)
+    grid : ndarray, shape (G, 3, 3)
+
+    Returns
+    -------
+    list (H) of lists of (R, T, cost mm^2), best first, at most ``keep`` each.
+    """
+    m = np.einsum("gij,kj->gki", grid, b)  # (G, K, 3)
+    Ro = np.einsum("gij,kj->gki", grid, o)  # (G, K, 3)
+    K = o.shape[0]
+    A = K * np.eye(3)[None] - np.einsum("gki,gkj->gij", m, m)  # sum_k (I - m m^T)
     try:
-        T = np.linalg.solve(A, c[..., None])[..., 0]
+        Ainv = np.linalg.inv(A)
     except np.linalg.LinAlgError:
-        return []
-    w = v - T[:, None, :]
-    t = np.einsum("gki,gki->gk", m, w)
-    perp = w - t[..., None] * m
-    cost = np.einsum("gki,gki->g", perp, perp)
-    ok = (t.min(axis=1) > 0) & ((m @ n).min(axis=1) > 0) & (d - T @ n > 0)
+        return [[] for _ in range(P.shape[0])]
+    v = P[:, None, :, :] - Ro[None]  # (H, G, K, 3)
+    mv = np.einsum("gki,hgki->hgk", m, v)
+    c = v.sum(axis=2) - np.einsum("gki,hgk->hgi", m, mv)  # (H, G, 3)
+    T = np.einsum("gij,hgj->hgi", Ainv, c)
+    w = v - T[:, :, None, :]
+    t = np.einsum("gki,hgki->hgk", m, w)
+    cost = np.einsum("hgki,hgki->hg", w, w) - np.einsum("hgk,hgk->hg", t, t)
+    ok = (t.min(axis=2) > 0) & ((m @ n).min(axis=1) > 0)[None] & (d - T @ n > 0)
     cost = np.where(ok, cost, np.inf)
-    order = np.argsort(cost)[:keep]
-    return [(grid[g], T[g], float(cost[g])) for g in order if np.isfinite(cost[g])]
+    out = []
+    for h in range(P.shape[0]):
+        order = np.argsort(cost[h])[:keep]
+        out.append([(grid[g], T[h, g], float(cost[h, g])) for g in order if np.isfinite(cost[h, g])])
+    return out
 
 
 def _wall_points(camera: CameraModel, uv: NDArray, plane: Plane) -> NDArray:
@@ -266,10 +347,7 @@ def solve_objective_ml(
 ) -> tuple[NDArray, NDArray, float, int]:
     """Joint maximum likelihood from a starting point; returns (x, covariance, chi2, dof)."""
 
-    def fun(x: NDArray) -> NDArray:
-        return joint_residuals(x, cam1, rig1, rig2, obs, cam2)
-
-    res = levenberg_marquardt(fun, x0, steps=_STEPS, max_iter=max_iter)
+    res = levenberg_marquardt(_Problem(cam1, rig1, rig2, obs, cam2).residuals, x0, steps=_STEPS, max_iter=max_iter)
     if not np.isfinite(res.cost):
         raise EstimationError("objective-view fit failed: beams miss the wall for every trial pose")
     JtJ = res.jacobian.T @ res.jacobian
@@ -325,6 +403,58 @@ def _spot_group(a: dict[int, int], spots: Sequence[Spot], floor: float) -> tuple
     return idx, uv, sig
 
 
+def _distinct(starts: list[tuple[NDArray, NDArray]], min_rot_deg: float = 15.0, min_shift_mm: float = 100.0,
+              limit: int = 6) -> list[tuple[NDArray, NDArray]]:
+    """The best grid poses that differ from each other (rotation or position): one start per basin."""
+    out: list[tuple[NDArray, NDArray]] = []
+    for R, T in starts:
+        if all(np.degrees(np.arccos(np.clip((np.trace(R.T @ R2) - 1) / 2, -1, 1))) > min_rot_deg
+               or np.linalg.norm(T - T2) > min_shift_mm for R2, T2 in out):
+            out.append((R, T))
+            if len(out) >= limit:
+                break
+    return out
+
+
+def _batch_model(cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, own: tuple, beams: NDArray, uv_oth: NDArray,
+                 w_oth: NDArray, obs2: Observations | None = None, cam2: CameraModel | None = None) -> BatchModel:
+    i1, uv1, s1 = own
+    m = BatchModel(cam1, rig1.origins[i1], rig1.directions[i1], uv1, 1.0 / s1,
+                   rig2.origins[beams], rig2.directions[beams], uv_oth, w_oth)
+    if obs2 is not None and cam2 is not None:
+        m.cam2 = cam2
+        if obs2.c2_own is not None:
+            j, uv, sg = obs2.c2_own
+            m.o_c2own, m.b_c2own, m.uv_c2own, m.w_c2own = rig2.origins[j], rig2.directions[j], uv, 1.0 / sg
+        if obs2.c2_other is not None:
+            j, uv, sg = obs2.c2_other
+            m.o_c2oth, m.b_c2oth, m.uv_c2oth, m.w_c2oth = rig1.origins[j], rig1.directions[j], uv, 1.0 / sg
+    return m
+
+
+def _covariance(J: NDArray) -> NDArray:
+    JtJ = J.T @ J
+    scale = np.sqrt(np.maximum(np.diag(JtJ), 1e-300))
+    w = np.linalg.eigvalsh(JtJ / np.outer(scale, scale))
+    if w[0] <= 1e-13:
+        raise EstimationError("degenerate geometry: the spots do not fix camera 2's pose (e.g. all camera-2 "
+                              "beams parallel, or too few spots)")
+    return np.linalg.inv(JtJ)
+
+
+def _same_solution(x1: NDArray, x2: NDArray, cov: NDArray) -> bool:
+    """Whether two solutions lie in the same basin: closer than 5 marginal standard deviations
+    (at least 2 deg and 20 mm) in rotation and position. The cost valley along which camera 2's
+    tilt trades against its sideways position is long and curved, so a Mahalanobis distance
+    linearised at one end would split one basin in two."""
+    sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    R1, R2 = Rotation.from_rotvec(x1[3:6]), Rotation.from_rotvec(x2[3:6])
+    dang = float((R1.inv() * R2).magnitude())
+    rot_tol = max(5.0 * float(np.linalg.norm(sd[3:6])), np.radians(2.0))
+    pos_tol = max(5.0 * float(np.linalg.norm(sd[6:9])), 20.0)
+    return dang < rot_tol and float(np.linalg.norm(x1[6:9] - x2[6:9])) < pos_tol
+
+
 def estimate_objective(
     cam1: CameraModel,
     rig1: BeamRig,
@@ -337,7 +467,7 @@ def estimate_objective(
     gate_px: float = 4.0,
     sigma_floor_px: float = 0.02,
     min_beams: int | None = None,
-    keep: int = 3,
+    starts_per_hypothesis: int = 6,
 ) -> ObjectiveView:
     """Camera 2's pose from camera 1's image (and optionally camera 2's).
 
@@ -352,14 +482,15 @@ def estimate_objective(
     cam2, spots2 : optional
         Camera 2's model and the spots detected in its image: fusion.
     min_beams : int, optional
-        Fewest camera-2 spots to accept (default: all of rig2's beams, or 4 if it has more).
-    keep : int
-        Hypotheses refined jointly after scoring.
+        Fewest camera-2 spots to accept (default: all of rig2's beams, at most 4).
+    starts_per_hypothesis : int
+        Distinct starting poses per surviving assignment (the cost has a second, mirrored
+        minimum for nearly parallel beams).
 
     Raises
     ------
     EstimationError
-        Too few spots, ambiguous correspondence, degenerate rig or geometry.
+        Too few spots, ambiguous correspondence or pose, degenerate rig or geometry.
     """
     if method not in ("ml", "paper"):
         raise InputError(f"unknown method {method!r}; choose from ('ml', 'paper')")
@@ -369,82 +500,160 @@ def estimate_objective(
     sv = estimate_subject(cam1, rig1, spots1, method="ml", gate_px=gate_px, sigma_floor_px=sigma_floor_px)
     used = {(s.u, s.v) for s in sv.spots}
     free = [k for k, s in enumerate(spots1) if (s.u, s.v) not in used]
-    need = min_beams if min_beams is not None else min(len(rig2), 4 if len(rig2) > 4 else len(rig2))
+    need = min_beams if min_beams is not None else min(len(rig2), 4)
     hyps = _hypotheses(rig2, spots1, free, need)
     if not hyps:
         counts = {c: sum(1 for k in free if spots1[k].color == c) for c in sorted(set(rig2.colors))}
         raise EstimationError(f"too few spots of camera 2's beams in camera 1's image: need {need}, have {counts}")
+    best_n = len(hyps[0])
+    hyps = [a for a in hyps if len(a) == best_n]
     own = _own_group(sv, rig1)
-    x_plane = sv.params
     plane = sv.plane
     grid = _rotation_grid(plane.normal)
-    scored = []
-    best_n = len(hyps[0])
+    groups: dict[tuple[int, ...], list[tuple[dict[int, int], tuple]]] = {}
     for a in hyps:
-        if len(a) < best_n:
-            break
         grp = _spot_group(a, spots1, sigma_floor_px)
-        try:
-            P = _wall_points(cam1, grp[1], plane)
-        except EstimationError:
+        groups.setdefault(tuple(int(i) for i in grp[0]), []).append((a, grp))
+    solutions = []  # (chi2, assignment, x, J, beams, grp)
+    for beams_t, members in groups.items():
+        beams = np.array(beams_t)
+        kept, P = [], []
+        for a, grp in members:
+            try:
+                P.append(_wall_points(cam1, grp[1], plane))
+                kept.append((a, grp))
+            except EstimationError:
+                continue
+        if not kept:
             continue
-        o, b = rig2.origins[grp[0]], rig2.directions[grp[0]]
-        obs = Observations(_empty(), grp)
-        best_h = None
-        for R, T, _ in _grid_poses(P, o, b, plane.normal, plane.distance_mm, grid, keep=2):
-            x0 = np.concatenate([x_plane, Rotation.from_matrix(R).as_rotvec(), T])
+        poses = _grid_poses(np.array(P), rig2.origins[beams], rig2.directions[beams], plane.normal,
+                            plane.distance_mm, grid, keep=80)
+        kept = [(a, grp, ps) for (a, grp), ps in zip(kept, poses, strict=True) if ps]
+        if not kept:
+            continue
+        # Wrong assignments fit the beams' lines orders of magnitude worse than the right one
+        # already on the grid: keep those within a factor 100 of the best.
+        g_min = min(ps[0][2] for _, _, ps in kept)
+        kept = [h for h in kept if h[2][0][2] <= max(100.0 * g_min, g_min + 1.0)]
+        uv = np.array([grp[1] for _, grp, _ in kept])
+        w = np.array([1.0 / grp[2] for _, grp, _ in kept])
+        model = _batch_model(cam1, rig1, rig2, own, beams, uv, w)
+        # Each surviving assignment from distinct starts (the cost has a second, mirrored
+        # minimum when the beams are nearly parallel), to convergence.
+        X0, sel = [], []
+        for h, (_a, _grp, ps) in enumerate(kept):
+            for R, T in _distinct([(R_, T_) for R_, T_, _ in ps], limit=starts_per_hypothesis):
+                X0.append(np.concatenate([sv.params, Rotation.from_matrix(R).as_rotvec(), T]))
+                sel.append(h)
+        sel_a = np.array(sel)
 
-            def fun(xp: NDArray, x0: NDArray = x0, obs: Observations = obs) -> NDArray:
-                return joint_residuals(np.concatenate([x0[:3], xp]), cam1, rig1, rig2, obs)
+        last = {"cost": None}
 
-            r = levenberg_marquardt(fun, x0[3:], steps=_STEPS[3:], max_iter=40)
-            if np.isfinite(r.cost) and (best_h is None or r.cost < best_h[0]):
-                best_h = (r.cost, np.concatenate([x0[:3], r.x]))
-        if best_h is not None:
-            scored.append((best_h[0], a, best_h[1]))
-    if not scored:
+        def joined(X: NDArray, cost: NDArray, J: NDArray, sel_a: NDArray = sel_a, last: dict = last) -> NDArray:
+            """Rows that add nothing: inside the best row's basin (same assignment), or settled
+            (less than 1 % progress in 5 iterations) in a basin far worse than the best."""
+            b = int(np.argmin(cost))
+            prev = last["cost"]
+            last["cost"] = cost.copy()
+            settled = np.zeros(len(cost), bool)
+            if prev is not None:
+                settled = (cost > max(10.0 * cost[b], cost[b] + 100.0)) & (cost > 0.99 * prev)
+            try:
+                cov = _covariance(J[b])
+            except EstimationError:
+                return settled
+            same = np.array([k != b and sel_a[k] == sel_a[b] and _same_solution(X[k], X[b], cov)
+                             for k in range(len(cost))])
+            return same | settled
+
+        res = batch_lm(model, np.array(X0), sel_a, stop=joined)
+        for k in range(len(X0)):
+            if np.isfinite(res.cost[k]):
+                a, grp, _ = kept[sel[k]]
+                solutions.append((float(res.cost[k]), a, res.x[k], res.jacobian[k], beams, grp))
+    if not solutions:
         raise EstimationError("no assignment of camera 2's spots to its beams gives a valid pose")
-    scored.sort(key=lambda s: s[0])
+    solutions.sort(key=lambda s: s[0])
     fused = cam2 is not None and spots2 is not None
-    final = []
-    for _cost, a, x0 in scored[:keep]:
-        obs = _observations(own, a, spots1, sigma_floor_px, cam2, rig1, rig2, spots2, x0, gate_px)
-        try:
-            x, cov, chi2, dof = solve_objective_ml(cam1, rig1, rig2, obs, x0, cam2 if fused else None)
-        except EstimationError as exc:
-            final.append((np.inf, a, None, str(exc)))
-            continue
-        final.append((chi2, a, (x, cov, dof, obs), ""))
-    final.sort(key=lambda s: s[0])
-    if not np.isfinite(final[0][0]):
-        raise EstimationError(f"objective-view fit failed: {final[0][3]}")
-    best = final[0]
-    if len(final) > 1 and np.isfinite(final[1][0]) and final[1][0] <= max(3.0 * best[0], best[0] + 16.0):
-        names = lambda a: {rig2.beams[i].name: (round(spots1[k].u, 1), round(spots1[k].v, 1))  # noqa: E731
-                           for i, k in a.items()}
-        raise EstimationError(f"ambiguous correspondence of camera 2's spots: {names(best[1])} (chi2 {best[0]:.1f})"
-                              f" and {names(final[1][1])} (chi2 {final[1][0]:.1f}) fit about equally well")
-    x, cov, dof, obs = best[2]
+    if fused:
+        refined = []
+        for _chi2, a, x, _J, beams, grp in _representatives(solutions)[:3]:
+            obs2 = _observations(own, a, spots1, sigma_floor_px, cam2, rig1, rig2, spots2, x, gate_px)
+            m = _batch_model(cam1, rig1, rig2, own, beams, grp[1], 1.0 / grp[2], obs2, cam2)
+            r = batch_lm(m, x[None], max_iter=300, tol=1e-12, atol=1e-6)
+            if np.isfinite(r.cost[0]):
+                refined.append((float(r.cost[0]), a, r.x[0], r.jacobian[0], beams, grp, obs2))
+        if not refined:
+            raise EstimationError("fusion failed: camera 2's spots do not fit any candidate pose")
+        refined.sort(key=lambda s: s[0])
+        refined = _representatives(refined)
+        best = refined[0]
+        others = refined[1:]
+        obs_best = best[6]
+    else:
+        reps = _polish(_representatives(solutions)[:3], cam1, rig1, rig2, own)
+        best = reps[0]
+        others = reps[1:]
+        obs_best = Observations(own, best[5])
+    chi2, a, x, J, beams, grp = best[:6]
+    cov = _covariance(J)
+    for o in others:
+        if o[0] <= max(3.0 * chi2, chi2 + 16.0) and not (o[1] == a and _same_solution(o[2], x, cov)):
+            what = "correspondence of camera 2's spots" if o[1] != a else "pose (two minima)"
+            raise EstimationError(
+                f"ambiguous {what}: two solutions fit about equally well (chi2 {chi2:.1f} and {o[0]:.1f}; "
+                f"camera 2 at {np.round(x[6:9], 1).tolist()} or {np.round(o[2][6:9], 1).tolist()} mm)")
+    dof = J.shape[0] - 9
     spots_out = list(sv.spots) + [
         AssignedSpot(rig2.beams[i].name, spots1[k].color, spots1[k].u, spots1[k].v,
-                     float(np.hypot(spots1[k].sigma_px, sigma_floor_px)), "cam1") for i, k in sorted(best[1].items())]
-    if obs.c2_own is not None:
-        for i, (u, v), s in zip(*obs.c2_own, strict=True):
+                     float(np.hypot(spots1[k].sigma_px, sigma_floor_px)), "cam1") for i, k in sorted(a.items())]
+    if obs_best.c2_own is not None:
+        for i, (u, v), sg in zip(*obs_best.c2_own, strict=True):
             spots_out.append(AssignedSpot(rig2.beams[int(i)].name, rig2.beams[int(i)].color, float(u), float(v),
-                                          float(s), "cam2"))
-    if obs.c2_other is not None:
-        for i, (u, v), s in zip(*obs.c2_other, strict=True):
+                                          float(sg), "cam2"))
+    if obs_best.c2_other is not None:
+        for i, (u, v), sg in zip(*obs_best.c2_other, strict=True):
             spots_out.append(AssignedSpot(rig1.beams[int(i)].name, rig1.beams[int(i)].color, float(u), float(v),
-                                          float(s), "cam2"))
+                                          float(sg), "cam2"))
     if method == "paper":
-        x = solve_objective_paper(cam1, rig1, rig2, obs)
-        chi2 = float(np.sum(joint_residuals(x, cam1, rig1, rig2, Observations(obs.c1_own, obs.c1_other)) ** 2))
+        x = solve_objective_paper(cam1, rig1, rig2, Observations(own, grp))
+        r = joint_residuals(x, cam1, rig1, rig2, Observations(own, grp))
+        chi2 = float(r @ r) if np.all(np.isfinite(r)) else float("inf")
         fused = False
-    else:
-        chi2 = best[0]
     pose = pose_from_params(x)
     return ObjectiveView(pose, plane_from_params(x[:3], "cam1"), x, cov, tuple(spots_out), method, fused,
                          float(chi2), int(dof))
+
+
+def _polish(cands: list, cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, own: tuple) -> list:
+    """Refine candidate solutions to full convergence (the multi-start batch stops at a loose
+    tolerance), then sort them again and merge those that fell into the same basin."""
+    out = []
+    best = cands[0][0] if cands else 0.0
+    for c in cands:
+        if c[0] > max(10.0 * best, best + 100.0):
+            continue  # far worse than the best: irrelevant to the choice or to ambiguity
+        m = _batch_model(cam1, rig1, rig2, own, c[4], c[5][1], 1.0 / c[5][2])
+        r = batch_lm(m, c[2][None], max_iter=300, tol=1e-12, atol=1e-6)
+        if np.isfinite(r.cost[0]) and r.cost[0] <= c[0]:
+            c = (float(r.cost[0]), c[1], r.x[0], r.jacobian[0], c[4], c[5])
+        out.append(c)
+    out.sort(key=lambda s: s[0])
+    return _representatives(out)
+
+
+def _representatives(solutions: list) -> list:
+    """One solution per basin (solutions sorted best first): later solutions of the same
+    assignment in the same basin as an earlier one are dropped."""
+    reps: list = []
+    for s in solutions:
+        try:
+            cov = _covariance(s[3])
+        except EstimationError:
+            cov = np.diag(np.full(9, 1e6))
+        if not any(r[1] == s[1] and _same_solution(s[2], r[2], cov) for r in reps):
+            reps.append(s)
+    return reps
 
 
 def _observations(own: tuple, a: dict[int, int], spots1: Sequence[Spot], floor: float, cam2: CameraModel | None,

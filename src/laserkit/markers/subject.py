@@ -240,14 +240,30 @@ def assign_spots_to_own_beams(
     spot to at least ``min_beams`` beams, no spot twice, is returned (largest first).
     """
     options: list[list[int | None]] = []
+    if spots:
+        uv = np.array([[s.u, s.v] for s in spots])
+        sig = np.array([s.sigma_px for s in spots])
+        rays = camera.unproject(uv)
     for beam in rig.beams:
         cand: list[int | None] = []
-        for k, s in enumerate(spots):
-            if s.color != beam.color:
-                continue
-            _, off = ray_beam_points(camera, beam.origin_mm[None], beam.direction[None], np.array([[s.u, s.v]]))
-            if off[0] <= max(gate_px, 5.0 * s.sigma_px):
-                cand.append(k)
+        ks = [k for k, s in enumerate(spots) if s.color == beam.color]
+        if ks:
+            # Distance of each spot from the beam's image: project the beam point closest to
+            # the spot's ray.
+            o, b = beam.origin_mm, beam.direction
+            r = rays[ks]
+            rb = r @ b
+            den = 1.0 - rb * rb
+            with np.errstate(divide="ignore", invalid="ignore"):
+                tb = (rb * (r @ o) - (o @ b)) / den  # beam parameter of the closest point
+            pts = o + tb[:, None] * b
+            front = (den > 1e-12) & (pts[:, 2] > 0)
+            off = np.full(len(ks), np.inf)
+            if front.any():
+                off[front] = np.linalg.norm(camera.project(pts[front]) - uv[ks][front], axis=1)
+            for j, k in enumerate(ks):
+                if off[j] <= max(gate_px, 5.0 * sig[k]):
+                    cand.append(k)
         options.append(cand + [None])
     out = []
     for combo in itertools.product(*options):

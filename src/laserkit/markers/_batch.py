@@ -1,0 +1,238 @@
+"""The objective view's joint model evaluated for many parameter vectors at once, and a
+Levenberg-Marquardt loop over the whole batch.
+
+Correspondence search and multi-start optimisation need hundreds of small solves per frame;
+vectorising over the batch (starts x hypotheses) costs about as much as one solve in plain
+numpy, whose per-call overhead dominates arrays this small.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from laserkit.camera import CameraModel
+from laserkit.geometry import rodrigues
+
+__all__ = ["BatchModel", "batch_lm", "BatchLMResult", "STEPS"]
+
+# Forward-difference steps: theta_x, theta_y (rad), d (mm), rotvec (rad), t (mm).
+STEPS = np.array([1e-7, 1e-7, 1e-4, 1e-7, 1e-7, 1e-7, 1e-4, 1e-4, 1e-4])
+
+
+def _project(cam: CameraModel, X: NDArray) -> NDArray:
+    """Batched projection of (..., 3) points with z > 0 (unchecked) to (..., 2) pixels."""
+    z = X[..., 2]
+    x = X[..., 0] / z
+    y = X[..., 1] / z
+    k1, k2, p1, p2, k3 = cam.dist
+    r2 = x * x + y * y
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
+    yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
+    return np.stack([cam.fx * xd + cam.cx, cam.fy * yd + cam.cy], axis=-1)
+
+
+@dataclass
+class BatchModel:
+    """Observations of one beam assignment; pixels may differ per batch element.
+
+    Arrays (K = spots in the group, S = batch): beam origins/directions (K, 3) in their
+    camera's frame; observed pixels (S, K, 2) or (K, 2); weights 1/sigma (S, K) or (K,).
+    Groups: ``own`` camera 1's beams in camera 1; ``oth`` camera 2's beams in camera 1;
+    ``c2own`` camera 2's beams in camera 2; ``c2oth`` camera 1's beams in camera 2.
+    """
+
+    cam1: CameraModel
+    o_own: NDArray
+    b_own: NDArray
+    uv_own: NDArray
+    w_own: NDArray
+    o_oth: NDArray
+    b_oth: NDArray
+    uv_oth: NDArray
+    w_oth: NDArray
+    cam2: CameraModel | None = None
+    o_c2own: NDArray | None = None
+    b_c2own: NDArray | None = None
+    uv_c2own: NDArray | None = None
+    w_c2own: NDArray | None = None
+    o_c2oth: NDArray | None = None
+    b_c2oth: NDArray | None = None
+    uv_c2oth: NDArray | None = None
+    w_c2oth: NDArray | None = None
+
+    def n_residuals(self) -> int:
+        k = len(self.o_own) + len(self.o_oth)
+        if self.cam2 is not None:
+            k += len(self.o_c2own if self.o_c2own is not None else ()) + len(
+                self.o_c2oth if self.o_c2oth is not None else ())
+        return 2 * k
+
+    def residuals(self, X: NDArray, sel: NDArray | None = None) -> NDArray:
+        """Residuals (S, M) for parameters X (S, 9); rows with an invalid geometry are inf.
+
+        ``sel`` (S,) picks, for each row of X, which batch element's observed pixels to use
+        (default: row i uses element i, or the shared pixels).
+        """
+        S = X.shape[0]
+        cxa, sxa, cya, sya = np.cos(X[:, 0]), np.sin(X[:, 0]), np.cos(X[:, 1]), np.sin(X[:, 1])
+        n = np.stack([sya, -sxa * cya, cxa * cya], axis=1)  # (S, 3)
+        d = X[:, 2]
+        R = rodrigues(X[:, 3:6])  # (S, 3, 3)
+        T = X[:, 6:9]
+        ok = np.ones(S, bool)
+        parts = []
+
+        def hits(O: NDArray, B: NDArray, nn: NDArray, dd: NDArray) -> NDArray:
+            nb = (B @ nn[:, :, None])[..., 0]
+            on = (O @ nn[:, :, None])[..., 0]
+            good = nb > 1e-9
+            t = (dd[:, None] - on) / np.where(good, nb, 1.0)
+            ok[:] &= good.all(axis=1) & (t > 0).all(axis=1)
+            return O + t[..., None] * B
+
+        def add(cam: CameraModel, P: NDArray, uv: NDArray, w: NDArray) -> None:
+            ok[:] &= np.all(P[..., 2] > 0, axis=1)
+            P = P.copy()
+            P[..., 2] = np.where(P[..., 2] > 0, P[..., 2], 1.0)
+            uvs = uv if uv.ndim == 3 else uv[None]
+            ws = w if w.ndim == 2 else w[None]
+            if sel is not None and uv.ndim == 3:
+                uvs = uv[sel]
+            if sel is not None and w.ndim == 2:
+                ws = w[sel]
+            parts.append(((_project(cam, P) - uvs) * ws[..., None]).reshape(S, -1))
+
+        if len(self.o_own):
+            O = np.broadcast_to(self.o_own, (S,) + self.o_own.shape)
+            B = np.broadcast_to(self.b_own, (S,) + self.b_own.shape)
+            add(self.cam1, hits(O, B, n, d), self.uv_own, self.w_own)
+        if len(self.o_oth):
+            O = self.o_oth @ R.transpose(0, 2, 1) + T[:, None, :]
+            B = self.b_oth @ R.transpose(0, 2, 1)
+            add(self.cam1, hits(O, B, n, d), self.uv_oth, self.w_oth)
+        if self.cam2 is not None:
+            n2 = (n[:, None, :] @ R)[:, 0, :]  # R^T n
+            d2 = d - (n * T).sum(axis=1)
+            ok &= d2 > 0
+            if self.o_c2own is not None and len(self.o_c2own):
+                O = np.broadcast_to(self.o_c2own, (S,) + self.o_c2own.shape)
+                B = np.broadcast_to(self.b_c2own, (S,) + self.b_c2own.shape)
+                add(self.cam2, hits(O, B, n2, d2), self.uv_c2own, self.w_c2own)
+            if self.o_c2oth is not None and len(self.o_c2oth):
+                O = np.broadcast_to(self.o_c2oth, (S,) + self.o_c2oth.shape)
+                B = np.broadcast_to(self.b_c2oth, (S,) + self.b_c2oth.shape)
+                P1 = hits(O, B, n, d)
+                P2 = (P1 - T[:, None, :]) @ R  # R^T (P - T)
+                add(self.cam2, P2, self.uv_c2oth, self.w_c2oth)
+        r = np.concatenate(parts, axis=1) if parts else np.zeros((S, 0))
+        ok &= np.all(np.isfinite(X), axis=1)
+        r[~ok] = np.inf
+        return r
+
+
+@dataclass(frozen=True)
+class BatchLMResult:
+    x: NDArray  # (S, 9)
+    cost: NDArray  # (S,)
+    jacobian: NDArray  # (S, M, 9)
+    residuals: NDArray  # (S, M)
+    iterations: int = 0
+
+
+def batch_lm(model: BatchModel, X0: NDArray, sel: NDArray | None = None, *, max_iter: int = 60,
+             free: NDArray | None = None, tol: float = 1e-7, atol: float = 1e-3,
+             stop: Callable[[NDArray, NDArray, NDArray], NDArray] | None = None) -> BatchLMResult:
+    """Levenberg-Marquardt on every row of X0 (S, 9) at once.
+
+    ``sel`` (S,) maps rows to the batch element whose pixels they fit (hypotheses x starts).
+    ``free`` (9,) bool: parameters to optimise (others stay at X0).
+    A row stops when its cost (a chi^2) falls by less than ``atol`` or a relative ``tol`` in an
+    accepted step: differences of 1e-3 in chi^2 mean nothing statistically. ``stop(X, cost,
+    jacobian)`` is asked every 5 iterations which rows need not go on (e.g. rows that have
+    joined another row's basin).
+    """
+    X = np.array(X0, dtype=np.float64)
+    S, p = X.shape
+    free = np.ones(p, bool) if free is None else np.asarray(free, bool)
+    fi = np.flatnonzero(free)
+    steps = STEPS[fi]
+    r = model.residuals(X, sel)
+    cost = np.where(np.all(np.isfinite(r), axis=1), np.einsum("sm,sm->s", r, r), np.inf)
+    lam = np.full(S, 1e-3)
+    nu = np.full(S, 2.0)
+    rejects = np.zeros(S, int)
+    active = np.isfinite(cost)
+    M = r.shape[1]
+    J = np.zeros((S, M, len(fi)))
+
+    def jacobian(X: NDArray, r: NDArray, rows_sel: NDArray | None) -> NDArray:
+        n_rows = X.shape[0]
+        Xp = np.repeat(X[:, None, :], len(fi), axis=1)
+        Xp[:, np.arange(len(fi)), fi] += steps
+        selp = None if rows_sel is None else np.repeat(rows_sel, len(fi))
+        rp = model.residuals(Xp.reshape(-1, p), selp).reshape(n_rows, len(fi), M)
+        with np.errstate(invalid="ignore"):
+            Jt = (rp - r[:, None, :]) / steps[None, :, None]
+        Jt = np.where(np.isfinite(Jt), Jt, 0.0)
+        return np.transpose(Jt, (0, 2, 1))
+
+    stale = np.ones(S, bool)  # Jacobian to (re)compute at the current point
+    it = -1
+    for it in range(max_iter):  # noqa: B007 - the count is reported
+        if not active.any():
+            break
+        idx = np.flatnonzero(active)
+        need = idx[stale[idx]]
+        if need.size:
+            J[need] = jacobian(X[need], r[need], None if sel is None else sel[need])
+            stale[need] = False
+        Ja, ra = J[idx], r[idx]
+        A = np.einsum("smi,smj->sij", Ja, Ja)
+        g = np.einsum("smi,sm->si", Ja, ra)
+        diag = np.maximum(np.einsum("sii->si", A), 1e-12)
+        Ad = A + (lam[idx, None] * diag)[:, :, None] * np.eye(len(fi))[None]
+        try:
+            dx = -np.linalg.solve(Ad, g[..., None])[..., 0]
+        except np.linalg.LinAlgError:
+            dx = np.zeros_like(g)
+        Xn = X[idx].copy()
+        Xn[:, fi] += dx
+        rn = model.residuals(Xn, None if sel is None else sel[idx])
+        with np.errstate(invalid="ignore", over="ignore"):
+            cn = np.where(np.all(np.isfinite(rn), axis=1), np.einsum("sm,sm->s", rn, rn), np.inf)
+        # Gain ratio of the actual to the predicted decrease (Nielsen's damping update).
+        pred = -(2.0 * np.einsum("si,si->s", g, dx) + np.einsum("si,sij,sj->s", dx, A, dx))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rho = (cost[idx] - cn) / np.where(pred > 0, pred, np.inf)
+        better = (cn < cost[idx]) & np.isfinite(cn)
+        bi = idx[better]
+        gain = cost[bi] - cn[better]
+        rel = gain / np.maximum(cost[bi], 1e-300)
+        X[bi], r[bi], cost[bi] = Xn[better], rn[better], cn[better]
+        stale[bi] = True
+        rb = np.clip(rho[better], 0.0, 1.0)
+        lam[bi] = np.maximum(lam[bi] * np.maximum(1.0 / 3.0, 1.0 - (2.0 * rb - 1.0) ** 3), 1e-12)
+        nu[bi] = 2.0
+        rejects[bi] = 0
+        wi = idx[~better]
+        lam[wi] *= nu[wi]
+        nu[wi] *= 2.0
+        rejects[wi] += 1
+        done = np.zeros(S, bool)
+        done[bi[(rel < tol) | (gain < atol) | (np.linalg.norm(dx[better], axis=1) < 1e-12)]] = True
+        # Several rejected steps in a row with growing damping: a minimum (or a dead end).
+        done[wi[(rejects[wi] >= 8) | (lam[wi] > 1e10)]] = True
+        if it == 15:
+            # Rows far worse than the best after a while are in another basin: stop them.
+            done |= cost > 1e3 * max(float(np.min(cost)), 1.0)
+        if stop is not None and it % 5 == 4:
+            done |= stop(X, cost, J)
+        active &= ~done
+    J = np.zeros((S, M, p))
+    J[:, :, fi] = jacobian(X, r, sel)
+    return BatchLMResult(X, cost, J, r, it + 1 if max_iter else 0)
