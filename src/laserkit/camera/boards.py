@@ -636,3 +636,26 @@ def detect_boards(
         if on_image is not None:
             on_image(k + 1, len(images))
     return dets, rejected, first[0] if first is not None else (0, 0)
+
+
+def board_pose(camera: Any, detection: Detection) -> Any:
+    """``cam_from_board`` (a Pose, mm) of a detected board seen by a calibrated camera.
+
+    IPPE (exact for planar targets, the two-fold ambiguity resolved by reprojection) refined by
+    Levenberg-Marquardt (``SOLVEPNP_ITERATIVE`` from that start).
+    """
+    import cv2
+
+    from laserkit.errors import EstimationError
+    from laserkit.geometry import Pose
+
+    obj = detection.object_points_mm.astype(np.float64)
+    img = detection.corners_px.astype(np.float64)
+    ok, rvec, tvec = cv2.solvePnP(obj, img, camera.K, camera.dist, flags=cv2.SOLVEPNP_IPPE)
+    if not ok:
+        raise EstimationError(f"{detection.image}: the board's pose could not be computed")
+    ok, rvec, tvec = cv2.solvePnP(obj, img, camera.K, camera.dist, rvec, tvec, useExtrinsicGuess=True,
+                                  flags=cv2.SOLVEPNP_ITERATIVE)
+    if not ok:
+        raise EstimationError(f"{detection.image}: the board's pose could not be refined")
+    return Pose.from_rotvec(np.ravel(rvec), np.ravel(tvec), "cam", "board")

@@ -34,6 +34,9 @@ _COMMAND_MODULES = (
     "laserkit.cli.cmd_render",
     "laserkit.cli.cmd_calibrate",
     "laserkit.cli.cmd_arm",
+    "laserkit.cli.cmd_pose",
+    "laserkit.cli.cmd_rig",
+    "laserkit.cli.cmd_wall",
 )
 
 

@@ -234,11 +234,11 @@ class ObjectiveView:
         return self.cam1_from_cam2.t_mm
 
     def position_std_mm(self) -> NDArray[np.float64]:
-        return np.sqrt(np.diag(self.covariance)[6:9])
+        return np.sqrt(np.maximum(np.diag(self.covariance)[6:9], 0.0))
 
     def rotation_std_rad(self) -> NDArray[np.float64]:
         """Standard deviations of the rotation vector's components (small-angle: about camera 1's axes)."""
-        return np.sqrt(np.diag(self.covariance)[3:6])
+        return np.sqrt(np.maximum(np.diag(self.covariance)[3:6], 0.0))
 
     def to_dict(self) -> dict[str, Any]:
         rx, ry, rz = Rotation.from_matrix(self.cam1_from_cam2.R).as_euler("xyz")
@@ -247,8 +247,10 @@ class ObjectiveView:
             "position_mm": [float(v) for v in self.position_mm],
             "rotation_xyz_deg": [float(np.degrees(a)) for a in (rx, ry, rz)],
             "plane": self.plane.to_dict(),
-            "std": {"position_mm": [float(v) for v in self.position_std_mm()],
-                    "rotation_deg": [float(np.degrees(v)) for v in self.rotation_std_rad()]},
+            # An unobservable component (camera 1 alone, camera 2 parallel to the wall) is None.
+            "std": {"position_mm": [float(v) if np.isfinite(v) else None for v in self.position_std_mm()],
+                    "rotation_deg": [float(np.degrees(v)) if np.isfinite(v) else None
+                                     for v in self.rotation_std_rad()]},
             "spots": [s.to_dict() for s in self.spots],
             "method": self.method,
             "fused": self.fused,
