@@ -37,6 +37,7 @@ _COMMAND_MODULES = (
     "laserkit.cli.cmd_pose",
     "laserkit.cli.cmd_rig",
     "laserkit.cli.cmd_wall",
+    "laserkit.cli.cmd_bench",
 )
 
 

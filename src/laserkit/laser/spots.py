@@ -132,15 +132,18 @@ class SpotParams:
     min_color_ratio : float
         The colour excess must be at least this fraction of the blob's brightness in the
         laser's channel (white glare has none).
+    min_snr : float
+        Fewest noise standard deviations (at the spot's brightness) of the measured peak.
     window_radius_px : float or None
         Half-size of the centroid window; None adapts it to the spot (3.5 x RMS radius + 2).
     """
 
-    threshold_sigma: float = 5.0
-    min_peak_dn: float = 6.0
+    threshold_sigma: float = 6.0
+    min_peak_dn: float = 3.0
     max_radius_px: float = 25.0
     max_elongation: float = 3.0
     min_color_ratio: float = 0.25
+    min_snr: float = 4.0
     window_radius_px: float | None = None
 
     def __post_init__(self) -> None:
@@ -218,6 +221,55 @@ def _strided(excess: NDArray | _LazyExcess, step: int) -> NDArray[np.float32]:
         f = excess.img[::step, ::step].astype(np.float32)
         return f[:, :, excess.c] - 0.5 * (f[:, :, excess.o[0]] + f[:, :, excess.o[1]])
     return np.asarray(excess[::step, ::step], np.float32)
+
+
+@dataclass(frozen=True)
+class _NoiseModel:
+    """Noise of a colour-excess map as a function of the local brightness B (mean of the
+    channels): ``sigma^2 = a + b B`` (read noise plus photon noise). A single global figure
+    fails on high-contrast scenes (a chessboard): dark areas set it and bright areas, with
+    several times the photon noise, would then be full of false spots."""
+
+    a: float
+    b: float
+
+    def sigma(self, brightness: NDArray | float) -> NDArray | float:
+        return np.sqrt(np.maximum(self.a + self.b * np.asarray(brightness, float), 0.09))
+
+
+def _noise_model(img: NDArray, color: str) -> _NoiseModel:
+    """Fit ``sigma^2 = a + b B`` of the colour excess from a strided subsample (neighbour
+    differences, robust spread per brightness bin)."""
+    H, W = img.shape[:2]
+    step = max(1, int(np.sqrt(H * W / 60_000)))
+    sub = img[::step, ::step].astype(np.float32)
+    c = _CH[color]
+    o = [k for k in range(3) if k != c]
+    e = sub[:, :, c] - 0.5 * (sub[:, :, o[0]] + sub[:, :, o[1]])
+    bright = sub.mean(axis=2)
+    d = (e[:, 1:] - e[:, :-1]).ravel() / np.sqrt(2.0)
+    bm = 0.5 * (bright[:, 1:] + bright[:, :-1]).ravel()
+    edges = np.unique(np.quantile(bm, np.linspace(0, 1, 13)))
+    xs, vs = [], []
+    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+        m = (bm >= lo) & (bm <= hi)
+        if m.sum() < 50:
+            continue
+        dd = d[m]
+        mad = float(np.median(np.abs(dd - np.median(dd))))
+        xs.append(float(np.median(bm[m])))
+        vs.append((mad / 0.6745) ** 2)
+    if not xs:
+        return _NoiseModel(0.09, 0.0)
+    xs_a, vs_a = np.array(xs), np.array(vs)
+    # A slope needs a real spread of brightness; over a few DN it is noise on noise.
+    if len(xs) >= 3 and np.ptp(xs_a) > 20.0:
+        b, a = np.polyfit(xs_a, vs_a, 1)
+        b = max(float(b), 0.0)
+        a = float(np.median(vs_a - b * xs_a))
+    else:
+        a, b = float(np.median(vs_a)), 0.0
+    return _NoiseModel(max(a, 0.09), b)
 
 
 def _candidates(dmap: NDArray, thresh: float, pool: int) -> list[tuple[int, int]]:
@@ -508,6 +560,7 @@ def detect_spots(
     excess: dict[str, NDArray | _LazyExcess] = (
         {c: _LazyExcess(img, c) for c in colors} if fast else {c: colour_excess(img, c) for c in colors}
     )
+    noise_model = {c: _noise_model(img, c) for c in colors}
     noise = {c: _noise_sigma(excess[c]) for c in colors}
     H, W = img.shape[:2]
     spots: list[Spot] = []
@@ -521,11 +574,16 @@ def detect_spots(
                 dmap = _detection_map(channels, c)
             else:
                 dmap = cv2.boxFilter(np.asarray(excess[c], np.float32), cv2.CV_32F, (3, 3), normalize=False)
-            # Noise of 3x3 sums of the map: three times the pixel noise (independent pixels).
-            step = max(3, int(np.sqrt(H * W / 40_000)))
-            sums_sigma = _noise_sigma(np.asarray(dmap[::step, ::step], np.float32))
-            thr = max(p.threshold_sigma * sums_sigma, 3.0 * p.min_peak_dn)
-            cands += [(c, v, u, None) for v, u in _candidates(dmap, thr, pool)]
+            # Noise of 3x3 sums of the map: three times the pixel noise (independent pixels);
+            # the first cut uses the quietest (darkest) level, then each candidate is held
+            # against the noise at its own brightness.
+            nm = noise_model[c]
+            thr = max(p.threshold_sigma * 3.0 * float(nm.sigma(0.0)), 3.0 * p.min_peak_dn)
+            for v, u in _candidates(dmap, thr, pool):
+                win = img[max(v - 1, 0):v + 2, max(u - 1, 0):u + 2].astype(np.float32)
+                b_loc = float(win.mean())
+                if float(dmap[v, u]) > p.threshold_sigma * 3.0 * float(nm.sigma(b_loc)):
+                    cands.append((c, v, u, None))
     elif method == "hsv":
         masks = _hsv_masks(img, colors, hsv_min_saturation, hsv_min_value)
         for c in colors:
@@ -544,14 +602,17 @@ def detect_spots(
     for c, v0, u0, score in cands:
         ex = excess[c]
         try:
-            u, v, sig, peak, radius, elong = refine_centre(ex, u0, v0, noise[c], window_radius_px=p.window_radius_px)
+            r0_, c0_ = max(int(v0) - 3, 0), max(int(u0) - 3, 0)
+            local_noise = float(noise_model[c].sigma(float(img[r0_:int(v0) + 4, c0_:int(u0) + 4].mean())))
+            u, v, sig, peak, radius, elong = refine_centre(ex, u0, v0, local_noise,
+                                                           window_radius_px=p.window_radius_px)
         except EstimationError as exc:
             rejected.append(Rejection(float(u0), float(v0), c, str(exc)))
             continue
         if any(cc == c and (u - uu) ** 2 + (v - vv) ** 2 < max(radius, 1.5) ** 2 for cc, uu, vv in seen):
             continue  # the same spot found twice (template maxima, split components)
         seen.append((c, u, v))
-        snr = peak / noise[c]
+        snr = peak / local_noise
         r0, r1 = max(int(v) - int(3 * radius) - 1, 0), min(int(v) + int(3 * radius) + 2, H)
         c0, c1 = max(int(u) - int(3 * radius) - 1, 0), min(int(u) + int(3 * radius) + 2, W)
         patch = img[r0:r1, c0:c1]
@@ -568,6 +629,8 @@ def detect_spots(
         reason = None
         if peak < p.min_peak_dn:
             reason = f"peak {peak:.1f} DN below {p.min_peak_dn:g} DN"
+        elif snr < p.min_snr:
+            reason = f"too faint (peak {snr:.1f} noise sigmas < {p.min_snr:g})"
         elif radius > p.max_radius_px:
             reason = f"too large (radius {radius:.1f} px > {p.max_radius_px:g}): bloom or highlight"
         elif elong > p.max_elongation:

@@ -18,7 +18,7 @@ from laserkit.geometry import Plane, Pose
 from laserkit.markers._batch import STEPS, BatchModel
 from laserkit.markers.model import predict_pixels_jacobian, spot_points
 from laserkit.markers.rig import BeamRig
-from laserkit.markers.subject import axis_distance_mm
+from laserkit.markers.subject import _calibration_sigma_px, axis_distance_mm
 from laserkit.markers.wall import params_from_plane, plane_from_params
 
 __all__ = ["SubjectBound", "ObjectiveBound", "subject_crb", "objective_crb", "visible_spots"]
@@ -57,6 +57,10 @@ class SubjectBound:
 def subject_crb(camera: CameraModel, rig: BeamRig, plane: Plane, sigma_px: float = 0.05) -> SubjectBound:
     """The bound of the wall plane measured from ``rig``'s spots seen by ``camera``.
 
+    With a calibrated rig (beams with ``direction_std_rad`` / ``origin_std_mm``) the beams'
+    calibration spread is added to the spot noise, as the estimator does: the bound then
+    includes what the calibration leaves.
+
     Raises
     ------
     EstimationError
@@ -65,7 +69,9 @@ def subject_crb(camera: CameraModel, rig: BeamRig, plane: Plane, sigma_px: float
     s = _check_sigma(sigma_px)
     p = params_from_plane(plane)
     _, J = predict_pixels_jacobian(camera, rig.origins, rig.directions, p)
-    J = J.reshape(-1, 3) / s
+    # A calibrated rig's uncertainty spreads each spot as the estimator assumes (subject.py).
+    sig = np.sqrt(s**2 + _calibration_sigma_px(camera, rig, p) ** 2)
+    J = (J / sig[:, None, None]).reshape(-1, 3)
     try:
         cov = np.linalg.inv(J.T @ J)
     except np.linalg.LinAlgError:
@@ -129,6 +135,29 @@ def _bounded_inverse(info: NDArray) -> NDArray:
     return cov
 
 
+def _with_calibration(model: BatchModel, x: NDArray, cam1: CameraModel, rig1: BeamRig, rig2: BeamRig,
+                      cam2: CameraModel | None, i1: NDArray, i2: NDArray, n_c2: int, loc: dict) -> BatchModel:
+    """The model's weights with the beams' calibration spread added (as the estimator does)."""
+    from laserkit.markers.objective import Observations, _inflate
+
+    def grp(w: NDArray | None, uv: NDArray | None, idx: NDArray) -> tuple | None:
+        if w is None or uv is None:
+            return None
+        return idx, uv, 1.0 / w
+
+    base = Observations(grp(model.w_own, model.uv_own, i1), grp(model.w_oth, model.uv_oth, i2))  # type: ignore[arg-type]
+    if cam2 is not None:
+        base = Observations(base.c1_own, base.c1_other, grp(model.w_c2own, model.uv_c2own, loc["j2"]),
+                            grp(model.w_c2oth, model.uv_c2oth, loc["j1"]))
+    inf = _inflate(base, base, x, cam1, rig1, rig2, cam2)
+    model.w_own, model.w_oth = 1.0 / inf.c1_own[2], 1.0 / inf.c1_other[2]
+    if cam2 is not None:
+        model.w_c2own = 1.0 / inf.c2_own[2] if inf.c2_own is not None else model.w_c2own
+        model.w_c2oth = 1.0 / inf.c2_other[2] if inf.c2_other is not None else model.w_c2oth
+    del n_c2
+    return model
+
+
 def visible_spots(camera: CameraModel, points_cam: NDArray, margin_px: float = 5.0) -> NDArray[np.bool_]:
     """Which 3D points (N, 3) in a camera's frame fall inside its image (with a margin)."""
     front = points_cam[:, 2] > 0
@@ -173,6 +202,7 @@ def objective_crb(
         model.uv_c2oth, model.w_c2oth = cam2.project(X1c[j1]) if len(j1) else np.zeros((0, 2)), np.full(len(j1), 1 / s)
         n_c2 = len(j1) + len(j2)
     x = np.concatenate([params_from_plane(plane), Rotation.from_matrix(R).as_rotvec(), T])
+    model = _with_calibration(model, x, cam1, rig1, rig2, cam2, i1, i2, n_c2, locals())
     # Central differences at the truth (residuals are zero there).
     J = np.empty((model.n_residuals(), 9))
     for k in range(9):

@@ -172,5 +172,6 @@ def calibrate_beams(
         if len(pts[b.name]) < min_points:
             raise CalibrationError(f"beam {b.name} was found in {len(pts[b.name])} view(s), need {min_points}")
         o, v, res, ds, os_ = fit_beam_line(np.array(pts[b.name]), float(b.origin_mm[2]))
-        fits.append(BeamFit(Beam(b.name, b.color, o, v), float(np.sqrt(np.mean(res**2))), len(res), ds, os_, res))
+        fits.append(BeamFit(Beam(b.name, b.color, o, v, ds, os_), float(np.sqrt(np.mean(res**2))), len(res), ds, os_,
+                            res))
     return BeamCalibration(BeamRig(tuple(f.beam for f in fits), nominal.frame), tuple(fits), used, tuple(skipped))

@@ -21,7 +21,7 @@ about as well the result is reported as ambiguous instead of guessing.
 from __future__ import annotations
 
 import itertools
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
 from typing import Any
@@ -370,8 +370,28 @@ def _check_rig2(rig2: BeamRig) -> None:
                               "them cannot be observed (tilt at least one beam)")
 
 
+MAX_HYPOTHESES = 5000
+
+
 def _hypotheses(rig2: BeamRig, spots: Sequence[Spot], free: list[int], min_beams: int) -> list[dict[int, int]]:
-    """Colour-consistent assignments {beam index -> spot index}, largest first."""
+    """Colour-consistent assignments {beam index -> spot index}, largest first.
+
+    Raises
+    ------
+    EstimationError
+        More than :data:`MAX_HYPOTHESES` assignments (too many stray spots of the beams' colours).
+    """
+    n_total = 1
+    for color in set(rig2.colors):
+        nb = sum(1 for b in rig2.beams if b.color == color)
+        nc = sum(1 for k in free if spots[k].color == color)
+        m = min(nb, nc)
+        n_total *= int(np.prod(np.arange(nc - m + 1, nc + 1))) * int(
+            np.prod(np.arange(nb - m + 1, nb + 1)) // max(int(np.prod(np.arange(1, m + 1))), 1))
+    if n_total > MAX_HYPOTHESES:
+        counts = {c: sum(1 for k in free if spots[k].color == c) for c in sorted(set(rig2.colors))}
+        raise EstimationError(f"too many candidate spots for camera 2's beams ({counts}: {n_total} assignments); "
+                              "reduce stray light or raise the detection threshold")
     per_color: dict[str, list[list[tuple[int, int]]]] = {}
     for color in sorted(set(rig2.colors)):
         beams = [i for i, b in enumerate(rig2.beams) if b.color == color]
@@ -418,18 +438,20 @@ def _distinct(starts: list[tuple[NDArray, NDArray]], min_rot_deg: float = 15.0, 
     return out
 
 
-def _batch_model(cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, own: tuple, beams: NDArray, uv_oth: NDArray,
-                 w_oth: NDArray, obs2: Observations | None = None, cam2: CameraModel | None = None) -> BatchModel:
-    i1, uv1, s1 = own
+def _model(cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, obs: Observations, cam2: CameraModel | None = None
+           ) -> BatchModel:
+    """The batched joint model of one set of observations."""
+    i1, uv1, s1 = obs.c1_own
+    i2, uv2, s2 = obs.c1_other
     m = BatchModel(cam1, rig1.origins[i1], rig1.directions[i1], uv1, 1.0 / s1,
-                   rig2.origins[beams], rig2.directions[beams], uv_oth, w_oth)
-    if obs2 is not None and cam2 is not None:
+                   rig2.origins[i2], rig2.directions[i2], uv2, 1.0 / s2)
+    if cam2 is not None and (obs.c2_own is not None or obs.c2_other is not None):
         m.cam2 = cam2
-        if obs2.c2_own is not None:
-            j, uv, sg = obs2.c2_own
+        if obs.c2_own is not None:
+            j, uv, sg = obs.c2_own
             m.o_c2own, m.b_c2own, m.uv_c2own, m.w_c2own = rig2.origins[j], rig2.directions[j], uv, 1.0 / sg
-        if obs2.c2_other is not None:
-            j, uv, sg = obs2.c2_other
+        if obs.c2_other is not None:
+            j, uv, sg = obs.c2_other
             m.o_c2oth, m.b_c2oth, m.uv_c2oth, m.w_c2oth = rig1.origins[j], rig1.directions[j], uv, 1.0 / sg
     return m
 
@@ -457,6 +479,223 @@ def _same_solution(x1: NDArray, x2: NDArray, cov: NDArray) -> bool:
     return dang < rot_tol and float(np.linalg.norm(x1[6:9] - x2[6:9])) < pos_tol
 
 
+@dataclass
+class _Cand:
+    """A candidate solution: its assignment of camera 2's spots in camera 1's image, the
+    parameters, the cost and Jacobian at them, and its observations."""
+
+    chi2: float
+    assignment: dict[int, int]
+    x: NDArray
+    J: NDArray
+    obs: Observations
+
+
+def _cal_sigma(rig: BeamRig, idx: NDArray, O: NDArray, B: NDArray, n: NDArray, d: float, to_cam: Callable,
+               f_px: float) -> NDArray:
+    """Image spread (px) of spots from the beams' calibration uncertainty."""
+    if len(idx) == 0:
+        return np.zeros(0)
+    beams = [rig.beams[int(i)] for i in idx]
+    if not any(b.direction_std_rad or b.origin_std_mm for b in beams):
+        return np.zeros(len(idx))
+    t = (d - O @ n) / (B @ n)
+    X = to_cam(O + t[:, None] * B)
+    lat = np.array([b.lateral_std_mm(tk) for b, tk in zip(beams, t, strict=True)])
+    return lat * f_px / np.maximum(X[:, 2], 1e-9)
+
+
+def _inflate(obs: Observations, base: Observations, x: NDArray, cam1: CameraModel, rig1: BeamRig, rig2: BeamRig,
+             cam2: CameraModel | None) -> Observations:
+    """``base``'s observation sigmas with the beams' calibration spread at ``x`` added."""
+    n = normal_from_angles(x[0], x[1])
+    d = float(x[2])
+    R = Rotation.from_rotvec(x[3:6]).as_matrix()
+    T = x[6:9]
+
+    def grow(g: tuple | None, extra: NDArray) -> tuple | None:
+        if g is None:
+            return None
+        return g[0], g[1], np.sqrt(g[2] ** 2 + extra**2)
+
+    ident = lambda X: X  # noqa: E731
+    to2 = lambda X: (X - T) @ R  # noqa: E731
+    i, _, _ = base.c1_own
+    own = grow(base.c1_own, _cal_sigma(rig1, i, rig1.origins[i], rig1.directions[i], n, d, ident, cam1.fx))
+    i, _, _ = base.c1_other
+    oth = grow(base.c1_other, _cal_sigma(rig2, i, rig2.origins[i] @ R.T + T, rig2.directions[i] @ R.T, n, d, ident,
+                                         cam1.fx))
+    c2own = c2oth = None
+    if cam2 is not None and base.c2_own is not None:
+        i = base.c2_own[0]
+        c2own = grow(base.c2_own, _cal_sigma(rig2, i, rig2.origins[i] @ R.T + T, rig2.directions[i] @ R.T, n, d, to2,
+                                             cam2.fx))
+    if cam2 is not None and base.c2_other is not None:
+        i = base.c2_other[0]
+        c2oth = grow(base.c2_other, _cal_sigma(rig1, i, rig1.origins[i], rig1.directions[i], n, d, to2, cam2.fx))
+    del obs
+    return Observations(own, oth, c2own, c2oth)  # type: ignore[arg-type]
+
+
+def _polish(c: _Cand, cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, cam2: CameraModel | None,
+            calibrated_noise: bool = True) -> _Cand:
+    """Refine a candidate to full convergence, with the calibration spread in the noise."""
+    obs = c.obs
+    x = c.x
+    for _ in range(2 if calibrated_noise else 1):
+        if calibrated_noise:
+            obs = _inflate(obs, c.obs, x, cam1, rig1, rig2, cam2)
+        r = batch_lm(_model(cam1, rig1, rig2, obs, cam2), x[None], max_iter=100, tol=1e-10, atol=1e-4)
+        if not np.isfinite(r.cost[0]):
+            return c
+        x = r.x[0]
+    return _Cand(float(r.cost[0]), c.assignment, x, r.jacobian[0], obs)
+
+
+def _representatives(cands: list[_Cand]) -> list[_Cand]:
+    """One candidate per basin (candidates sorted best first)."""
+    reps: list[_Cand] = []
+    for c in cands:
+        try:
+            cov = _covariance(c.J)
+        except EstimationError:
+            cov = np.diag(np.full(9, 1e6))
+        if not any(r.assignment == c.assignment and _same_solution(c.x, r.x, cov) for r in reps):
+            reps.append(c)
+    return reps
+
+
+def _cam1_candidates(cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, sv: SubjectView, own: tuple,
+                     hyps: list[dict[int, int]], spots1: Sequence[Spot], floor: float, starts: int) -> list[_Cand]:
+    """Candidates from camera 1's image alone: a rotation grid scores every assignment, the
+    survivors are optimised from distinct starts in one batch."""
+    plane = sv.plane
+    grid = _rotation_grid(plane.normal)
+    groups: dict[tuple[int, ...], list[tuple[dict[int, int], tuple]]] = {}
+    for a in hyps:
+        grp = _spot_group(a, spots1, floor)
+        groups.setdefault(tuple(int(i) for i in grp[0]), []).append((a, grp))
+    out: list[_Cand] = []
+    for beams_t, members in groups.items():
+        beams = np.array(beams_t)
+        kept, P = [], []
+        for a, grp in members:
+            try:
+                P.append(_wall_points(cam1, grp[1], plane))
+                kept.append((a, grp))
+            except EstimationError:
+                continue
+        if not kept:
+            continue
+        poses = []
+        chunk = max(1, int(2e6 // (grid.shape[0] * len(beams) * 3)))  # bound the (H, G, K, 3) arrays
+        for c0 in range(0, len(P), chunk):
+            poses += _grid_poses(np.array(P[c0:c0 + chunk]), rig2.origins[beams], rig2.directions[beams],
+                                 plane.normal, plane.distance_mm, grid, keep=80)
+        kept3 = [(a, grp, ps) for (a, grp), ps in zip(kept, poses, strict=True) if ps]
+        if not kept3:
+            continue
+        # Wrong assignments fit the beams' lines orders of magnitude worse than the right one
+        # already on the grid: keep those within a factor 100 of the best.
+        g_min = min(ps[0][2] for _, _, ps in kept3)
+        kept3 = [h for h in kept3 if h[2][0][2] <= max(100.0 * g_min, g_min + 1.0)]
+        uv = np.array([grp[1] for _, grp, _ in kept3])
+        w = np.array([1.0 / grp[2] for _, grp, _ in kept3])
+        i1, uv1, s1 = own
+        model = BatchModel(cam1, rig1.origins[i1], rig1.directions[i1], uv1, 1.0 / s1,
+                           rig2.origins[beams], rig2.directions[beams], uv, w)
+        X0, sel = [], []
+        for h, (_a, _grp, ps) in enumerate(kept3):
+            for R, T in _distinct([(R_, T_) for R_, T_, _ in ps], limit=starts):
+                X0.append(np.concatenate([sv.params, Rotation.from_matrix(R).as_rotvec(), T]))
+                sel.append(h)
+        sel_a = np.array(sel)
+        last: dict[str, Any] = {"cost": None}
+
+        def joined(X: NDArray, cost: NDArray, J: NDArray, sel_a: NDArray = sel_a, last: dict = last) -> NDArray:
+            """Rows that add nothing: inside the best row's basin (same assignment), or settled
+            (less than 1 % progress in 5 iterations) in a basin far worse than the best."""
+            b = int(np.argmin(cost))
+            prev = last["cost"]
+            last["cost"] = cost.copy()
+            settled = np.zeros(len(cost), bool)
+            if prev is not None:
+                settled = (cost > max(10.0 * cost[b], cost[b] + 100.0)) & (cost > 0.99 * prev)
+            try:
+                cov = _covariance(J[b])
+            except EstimationError:
+                return settled
+            same = np.array([k != b and sel_a[k] == sel_a[b] and _same_solution(X[k], X[b], cov)
+                             for k in range(len(cost))])
+            return same | settled
+
+        res = batch_lm(model, np.array(X0), sel_a, stop=joined)
+        for k in range(len(X0)):
+            if np.isfinite(res.cost[k]):
+                a, grp, _ = kept3[sel[k]]
+                out.append(_Cand(float(res.cost[k]), a, res.x[k], res.jacobian[k], Observations(own, grp)))
+    out.sort(key=lambda c: c.chi2)
+    return out
+
+
+def _kabsch(q: NDArray, p: NDArray) -> tuple[NDArray, NDArray]:
+    """Rotation and translation with p ~ R q + T (least squares, no scale)."""
+    cq, cp = q.mean(axis=0), p.mean(axis=0)
+    U, _, Vt = np.linalg.svd((q - cq).T @ (p - cp))
+    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
+    R = Vt.T @ D @ U.T
+    return R, cp - R @ cq
+
+
+def _fused_candidates(cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, sv: SubjectView, own: tuple,
+                      hyps: list[dict[int, int]], spots1: Sequence[Spot], cam2: CameraModel, spots2: Sequence[Spot],
+                      floor: float, gate_px: float) -> list[_Cand]:
+    """Candidates when camera 2's image is available: camera 2's subject view gives its own
+    spots in 3D in its frame; camera 1 sees the same spots on the wall in its frame; for each
+    assignment, absolute orientation between the two point sets is the pose in closed form."""
+    try:
+        sv2 = estimate_subject(cam2, rig2, spots2, gate_px=gate_px, sigma_floor_px=floor, camera_name="cam2")
+    except EstimationError:
+        return []
+    names = [s.beam for s in sv2.spots]
+    idx2 = np.array([rig2.names.index(nm) for nm in names])
+    X2 = _hits(rig2.origins[idx2], rig2.directions[idx2], sv2.plane.normal, sv2.plane.distance_mm)
+    if X2 is None:
+        return []
+    c2own = (idx2, np.array([[s.u, s.v] for s in sv2.spots]), np.array([s.sigma_px for s in sv2.spots]))
+    scored = []
+    for a in hyps:
+        common = [int(i) for i in idx2 if int(i) in a]
+        if len(common) < 3:
+            continue
+        uv = np.array([[spots1[a[i]].u, spots1[a[i]].v] for i in common])
+        try:
+            P = _wall_points(cam1, uv, sv.plane)
+        except EstimationError:
+            continue
+        q = X2[[list(idx2).index(i) for i in common]]
+        R, T = _kabsch(q, P)
+        rms = float(np.sqrt(np.mean(np.sum((q @ R.T + T - P) ** 2, axis=1))))
+        scored.append((rms, a, R, T))
+    if not scored:
+        return []
+    scored.sort(key=lambda s: s[0])
+    best = scored[0][0]
+    out = []
+    for rms, a, R, T in scored:
+        if rms > max(10.0 * best, best + 5.0):
+            break
+        x0 = np.concatenate([sv.params, Rotation.from_matrix(R).as_rotvec(), T])
+        grp = _spot_group(a, spots1, floor)
+        c2oth = _predicted_matches(rig1, x0, cam2, spots2, gate_px, floor, to_cam2=True)
+        obs = Observations(own, grp, c2own, c2oth)
+        r = batch_lm(_model(cam1, rig1, rig2, obs, cam2), x0[None], max_iter=100)
+        if np.isfinite(r.cost[0]):
+            out.append(_Cand(float(r.cost[0]), a, r.x[0], r.jacobian[0], obs))
+    out.sort(key=lambda c: c.chi2)
+    return out
+
+
 def estimate_objective(
     cam1: CameraModel,
     rig1: BeamRig,
@@ -477,17 +716,20 @@ def estimate_objective(
     ----------
     cam1 : CameraModel
     rig1, rig2 : BeamRig
-        Camera 1's and camera 2's beams (each in its camera's frame).
+        Camera 1's and camera 2's beams (each in its camera's frame); a calibrated rig's
+        uncertainties enter the noise model.
     spots1 : sequence of Spot
         Spots detected in camera 1's image (its own and camera 2's).
     method : {"ml", "paper"}
     cam2, spots2 : optional
         Camera 2's model and the spots detected in its image: fusion.
+    gate_px : float
+        How far a spot may lie from a camera's own beam's image (subject-view assignment).
     min_beams : int, optional
         Fewest camera-2 spots to accept (default: all of rig2's beams, at most 4).
     starts_per_hypothesis : int
         Distinct starting poses per surviving assignment (the cost has a second, mirrored
-        minimum for nearly parallel beams).
+        minimum when the beams are nearly parallel).
 
     Raises
     ------
@@ -510,114 +752,45 @@ def estimate_objective(
     best_n = len(hyps[0])
     hyps = [a for a in hyps if len(a) == best_n]
     own = _own_group(sv, rig1)
-    plane = sv.plane
-    grid = _rotation_grid(plane.normal)
-    groups: dict[tuple[int, ...], list[tuple[dict[int, int], tuple]]] = {}
-    for a in hyps:
-        grp = _spot_group(a, spots1, sigma_floor_px)
-        groups.setdefault(tuple(int(i) for i in grp[0]), []).append((a, grp))
-    solutions = []  # (chi2, assignment, x, J, beams, grp)
-    for beams_t, members in groups.items():
-        beams = np.array(beams_t)
-        kept, P = [], []
-        for a, grp in members:
-            try:
-                P.append(_wall_points(cam1, grp[1], plane))
-                kept.append((a, grp))
-            except EstimationError:
-                continue
-        if not kept:
-            continue
-        poses = _grid_poses(np.array(P), rig2.origins[beams], rig2.directions[beams], plane.normal,
-                            plane.distance_mm, grid, keep=80)
-        kept = [(a, grp, ps) for (a, grp), ps in zip(kept, poses, strict=True) if ps]
-        if not kept:
-            continue
-        # Wrong assignments fit the beams' lines orders of magnitude worse than the right one
-        # already on the grid: keep those within a factor 100 of the best.
-        g_min = min(ps[0][2] for _, _, ps in kept)
-        kept = [h for h in kept if h[2][0][2] <= max(100.0 * g_min, g_min + 1.0)]
-        uv = np.array([grp[1] for _, grp, _ in kept])
-        w = np.array([1.0 / grp[2] for _, grp, _ in kept])
-        model = _batch_model(cam1, rig1, rig2, own, beams, uv, w)
-        # Each surviving assignment from distinct starts (the cost has a second, mirrored
-        # minimum when the beams are nearly parallel), to convergence.
-        X0, sel = [], []
-        for h, (_a, _grp, ps) in enumerate(kept):
-            for R, T in _distinct([(R_, T_) for R_, T_, _ in ps], limit=starts_per_hypothesis):
-                X0.append(np.concatenate([sv.params, Rotation.from_matrix(R).as_rotvec(), T]))
-                sel.append(h)
-        sel_a = np.array(sel)
-
-        last = {"cost": None}
-
-        def joined(X: NDArray, cost: NDArray, J: NDArray, sel_a: NDArray = sel_a, last: dict = last) -> NDArray:
-            """Rows that add nothing: inside the best row's basin (same assignment), or settled
-            (less than 1 % progress in 5 iterations) in a basin far worse than the best."""
-            b = int(np.argmin(cost))
-            prev = last["cost"]
-            last["cost"] = cost.copy()
-            settled = np.zeros(len(cost), bool)
-            if prev is not None:
-                settled = (cost > max(10.0 * cost[b], cost[b] + 100.0)) & (cost > 0.99 * prev)
-            try:
-                cov = _covariance(J[b])
-            except EstimationError:
-                return settled
-            same = np.array([k != b and sel_a[k] == sel_a[b] and _same_solution(X[k], X[b], cov)
-                             for k in range(len(cost))])
-            return same | settled
-
-        res = batch_lm(model, np.array(X0), sel_a, stop=joined)
-        for k in range(len(X0)):
-            if np.isfinite(res.cost[k]):
-                a, grp, _ = kept[sel[k]]
-                solutions.append((float(res.cost[k]), a, res.x[k], res.jacobian[k], beams, grp))
-    if not solutions:
-        raise EstimationError("no assignment of camera 2's spots to its beams gives a valid pose")
-    solutions.sort(key=lambda s: s[0])
     fused = cam2 is not None and spots2 is not None
+    cands: list[_Cand] = []
     if fused:
-        refined = []
-        for _chi2, a, x, _J, beams, grp in _representatives(solutions)[:3]:
-            obs2 = _observations(own, a, spots1, sigma_floor_px, cam2, rig1, rig2, spots2, x, gate_px)
-            m = _batch_model(cam1, rig1, rig2, own, beams, grp[1], 1.0 / grp[2], obs2, cam2)
-            r = batch_lm(m, x[None], max_iter=300, tol=1e-12, atol=1e-6)
-            if np.isfinite(r.cost[0]):
-                refined.append((float(r.cost[0]), a, r.x[0], r.jacobian[0], beams, grp, obs2))
-        if not refined:
-            raise EstimationError("fusion failed: camera 2's spots do not fit any candidate pose")
-        refined.sort(key=lambda s: s[0])
-        refined = _representatives(refined)
-        best = refined[0]
-        others = refined[1:]
-        obs_best = best[6]
-    else:
-        reps = _polish(_representatives(solutions)[:3], cam1, rig1, rig2, own)
-        best = reps[0]
-        others = reps[1:]
-        obs_best = Observations(own, best[5])
-    chi2, a, x, J, beams, grp = best[:6]
-    cov = _covariance(J)
-    for o in others:
-        if o[0] <= max(3.0 * chi2, chi2 + 16.0) and not (o[1] == a and _same_solution(o[2], x, cov)):
-            what = "correspondence of camera 2's spots" if o[1] != a else "pose (two minima)"
+        cands = _fused_candidates(cam1, rig1, rig2, sv, own, hyps, spots1, cam2, spots2, sigma_floor_px, gate_px)
+    if not cands:
+        cands = _cam1_candidates(cam1, rig1, rig2, sv, own, hyps, spots1, sigma_floor_px, starts_per_hypothesis)
+        if fused and cands:
+            cands = [_Cand(c.chi2, c.assignment, c.x, c.J, _observations(own, c.assignment, spots1, sigma_floor_px,
+                                                                        cam2, rig1, rig2, spots2, c.x, gate_px))
+                     for c in _representatives(cands)[:3]]
+    if not cands:
+        raise EstimationError("no assignment of camera 2's spots to its beams gives a valid pose")
+    c2 = cam2 if fused else None
+    best0 = cands[0].chi2
+    # Refine those that matter (the winner and any competitor) with the calibration spread.
+    cands = [_polish(c, cam1, rig1, rig2, c2) for c in _representatives(cands)[:4]
+             if c.chi2 <= max(10.0 * best0, best0 + 100.0)]
+    cands.sort(key=lambda c: c.chi2)
+    reps = _representatives(cands)
+    best = reps[0]
+    cov = _covariance(best.J)
+    for o in reps[1:]:
+        if o.chi2 <= max(3.0 * best.chi2, best.chi2 + 16.0):
+            what = "correspondence of camera 2's spots" if o.assignment != best.assignment else "pose (two minima)"
             raise EstimationError(
-                f"ambiguous {what}: two solutions fit about equally well (chi2 {chi2:.1f} and {o[0]:.1f}; "
-                f"camera 2 at {np.round(x[6:9], 1).tolist()} or {np.round(o[2][6:9], 1).tolist()} mm)")
-    dof = J.shape[0] - 9
+                f"ambiguous {what}: two solutions fit about equally well (chi2 {best.chi2:.1f} and {o.chi2:.1f}; "
+                f"camera 2 at {np.round(best.x[6:9], 1).tolist()} or {np.round(o.x[6:9], 1).tolist()} mm)")
+    x, a, obs_best, chi2 = best.x, best.assignment, best.obs, best.chi2
+    dof = best.J.shape[0] - 9
     spots_out = list(sv.spots) + [
         AssignedSpot(rig2.beams[i].name, spots1[k].color, spots1[k].u, spots1[k].v,
                      float(np.hypot(spots1[k].sigma_px, sigma_floor_px)), "cam1") for i, k in sorted(a.items())]
-    if obs_best.c2_own is not None:
-        for i, (u, v), sg in zip(*obs_best.c2_own, strict=True):
-            spots_out.append(AssignedSpot(rig2.beams[int(i)].name, rig2.beams[int(i)].color, float(u), float(v),
-                                          float(sg), "cam2"))
-    if obs_best.c2_other is not None:
-        for i, (u, v), sg in zip(*obs_best.c2_other, strict=True):
-            spots_out.append(AssignedSpot(rig1.beams[int(i)].name, rig1.beams[int(i)].color, float(u), float(v),
-                                          float(sg), "cam2"))
+    for grp, rig in ((obs_best.c2_own, rig2), (obs_best.c2_other, rig1)):
+        if grp is not None:
+            for i, (u, v), sg in zip(*grp, strict=True):
+                spots_out.append(AssignedSpot(rig.beams[int(i)].name, rig.beams[int(i)].color, float(u), float(v),
+                                              float(sg), "cam2"))
     if method == "paper":
+        grp = _spot_group(a, spots1, sigma_floor_px)
         x = solve_objective_paper(cam1, rig1, rig2, Observations(own, grp))
         r = joint_residuals(x, cam1, rig1, rig2, Observations(own, grp))
         chi2 = float(r @ r) if np.all(np.isfinite(r)) else float("inf")
@@ -627,86 +800,51 @@ def estimate_objective(
                          float(chi2), int(dof))
 
 
-def _polish(cands: list, cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, own: tuple) -> list:
-    """Refine candidate solutions to full convergence (the multi-start batch stops at a loose
-    tolerance), then sort them again and merge those that fell into the same basin."""
-    out = []
-    best = cands[0][0] if cands else 0.0
-    for c in cands:
-        if c[0] > max(10.0 * best, best + 100.0):
-            continue  # far worse than the best: irrelevant to the choice or to ambiguity
-        m = _batch_model(cam1, rig1, rig2, own, c[4], c[5][1], 1.0 / c[5][2])
-        r = batch_lm(m, c[2][None], max_iter=300, tol=1e-12, atol=1e-6)
-        if np.isfinite(r.cost[0]) and r.cost[0] <= c[0]:
-            c = (float(r.cost[0]), c[1], r.x[0], r.jacobian[0], c[4], c[5])
-        out.append(c)
-    out.sort(key=lambda s: s[0])
-    return _representatives(out)
-
-
-def _representatives(solutions: list) -> list:
-    """One solution per basin (solutions sorted best first): later solutions of the same
-    assignment in the same basin as an earlier one are dropped."""
-    reps: list = []
-    for s in solutions:
-        try:
-            cov = _covariance(s[3])
-        except EstimationError:
-            cov = np.diag(np.full(9, 1e6))
-        if not any(r[1] == s[1] and _same_solution(s[2], r[2], cov) for r in reps):
-            reps.append(s)
-    return reps
-
-
-def _observations(own: tuple, a: dict[int, int], spots1: Sequence[Spot], floor: float, cam2: CameraModel | None,
-                  rig1: BeamRig, rig2: BeamRig, spots2: Sequence[Spot] | None, x0: NDArray, gate_px: float
-                  ) -> Observations:
-    """The joint model's observations for one hypothesis; with fusion, camera 2's spots are
-    assigned by predicting where each beam's spot falls in camera 2's image at the starting
-    pose and taking the nearest detected spot of that colour within the gate."""
-    grp = _spot_group(a, spots1, floor)
-    if cam2 is None or spots2 is None:
-        return Observations(own, grp)
-    n = normal_from_angles(x0[0], x0[1])
-    R = Rotation.from_rotvec(x0[3:6]).as_matrix()
-    T = x0[6:9]
-    n2, d2 = R.T @ n, x0[2] - float(n @ T)
-
-    def match(origins: NDArray, dirs: NDArray, colors: list[str], to_cam2: bool) -> tuple[NDArray, NDArray, NDArray]:
-        if to_cam2:
-            X = _hits(origins, dirs, n, x0[2])
-            X = None if X is None else (X - T) @ R
-        else:
-            X = _hits(origins, dirs, n2, d2)
-        if X is None:
-            return _empty()
-        idx, uv, sig = [], [], []
-        front = X[:, 2] > 0
-        pred = cam2.project(X, allow_behind=True)
-        taken: set[int] = set()
-        for i in range(len(colors)):
-            if not front[i] or not cam2.in_image(pred[i:i + 1])[0]:
+def _predicted_matches(rig: BeamRig, x: NDArray, cam2: CameraModel, spots2: Sequence[Spot], gate_px: float,
+                       floor: float, to_cam2: bool) -> tuple[NDArray, NDArray, NDArray]:
+    """Spots in camera 2's image matched to ``rig``'s beams by predicting where they fall at
+    the pose ``x`` (nearest spot of the beam's colour within a generous gate: the pose is only
+    approximate; the fit decides)."""
+    n = normal_from_angles(x[0], x[1])
+    R = Rotation.from_rotvec(x[3:6]).as_matrix()
+    T = x[6:9]
+    if to_cam2:
+        X = _hits(rig.origins, rig.directions, n, x[2])
+        X = None if X is None else (X - T) @ R
+    else:
+        X = _hits(rig.origins, rig.directions, R.T @ n, x[2] - float(n @ T))
+    if X is None:
+        return _empty()
+    front = X[:, 2] > 0
+    pred = cam2.project(X, allow_behind=True)
+    idx, uv, sig = [], [], []
+    taken: set[int] = set()
+    for i, b in enumerate(rig.beams):
+        if not front[i] or not cam2.in_image(pred[i:i + 1])[0]:
+            continue
+        best, bd = None, np.inf
+        for k, s in enumerate(spots2):
+            if s.color != b.color or k in taken:
                 continue
-            best, bd = None, np.inf
-            for k, s in enumerate(spots2):
-                if s.color != colors[i] or k in taken:
-                    continue
-                dd = float(np.hypot(s.u - pred[i, 0], s.v - pred[i, 1]))
-                if dd < bd:
-                    best, bd = k, dd
-            # The starting pose is only approximate: a generous gate, then the fit decides.
-            if best is not None and bd < max(30.0 * gate_px, 0.05 * cam2.width):
-                taken.add(best)
-                idx.append(i)
-                uv.append([spots2[best].u, spots2[best].v])
-                sig.append(float(np.hypot(spots2[best].sigma_px, floor)))
-        if not idx:
-            return _empty()
-        return np.array(idx), np.array(uv), np.array(sig)
+            dd = float(np.hypot(s.u - pred[i, 0], s.v - pred[i, 1]))
+            if dd < bd:
+                best, bd = k, dd
+        if best is not None and bd < max(30.0 * gate_px, 0.05 * cam2.width):
+            taken.add(best)
+            idx.append(i)
+            uv.append([spots2[best].u, spots2[best].v])
+            sig.append(float(np.hypot(spots2[best].sigma_px, floor)))
+    if not idx:
+        return _empty()
+    return np.array(idx), np.array(uv), np.array(sig)
 
-    c2_own = match(rig2.origins, rig2.directions, rig2.colors, False)
-    c2_other = match(rig1.origins, rig1.directions, rig1.colors, True)
-    return Observations(own, grp, c2_own, c2_other)
+
+def _observations(own: tuple, a: dict[int, int], spots1: Sequence[Spot], floor: float, cam2: CameraModel,
+                  rig1: BeamRig, rig2: BeamRig, spots2: Sequence[Spot], x0: NDArray, gate_px: float) -> Observations:
+    """The joint model's observations for one assignment, camera 2's spots matched by prediction."""
+    grp = _spot_group(a, spots1, floor)
+    return Observations(own, grp, _predicted_matches(rig2, x0, cam2, spots2, gate_px, floor, False),
+                        _predicted_matches(rig1, x0, cam2, spots2, gate_px, floor, True))
 
 
 # ------------------------------------------------------------------------------------ paper

@@ -6,7 +6,9 @@ YAML (DESIGN.md)::
       - {name: r1, color: red, origin_mm: [50, -50, 0], direction: [0, 0, 1]}
       - ...
 
-``direction`` is normalised on load. Any number (>= 3) of beams in any geometry.
+``direction`` is normalised on load. Any number (>= 3) of beams in any geometry. A calibrated
+rig may give each beam ``direction_std_deg`` and ``origin_std_mm`` (its calibration
+uncertainty, per axis across the beam).
 """
 
 from __future__ import annotations
@@ -31,12 +33,19 @@ COLORS = ("red", "green")
 
 @dataclass(frozen=True)
 class Beam:
-    """A laser beam ``X(t) = origin_mm + t * direction`` (t > 0), in its camera's frame."""
+    """A laser beam ``X(t) = origin_mm + t * direction`` (t > 0), in its camera's frame.
+
+    ``direction_std_rad`` and ``origin_std_mm`` are the beam's calibration uncertainty (per
+    axis across the beam; 0 for a design rig): the estimators add the resulting spread of the
+    spot, ``sqrt(origin_std^2 + (t direction_std)^2)`` mm at range t, to the spot noise.
+    """
 
     name: str
     color: str
     origin_mm: NDArray[np.float64]
     direction: NDArray[np.float64]
+    direction_std_rad: float = 0.0
+    origin_std_mm: float = 0.0
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -53,10 +62,23 @@ class Beam:
         d.setflags(write=False)
         object.__setattr__(self, "origin_mm", o)
         object.__setattr__(self, "direction", d)
+        for key in ("direction_std_rad", "origin_std_mm"):
+            v = float(getattr(self, key))
+            if not np.isfinite(v) or v < 0:
+                raise InputError(f"beam {self.name}: {key} must be a finite number >= 0, got {v}")
+            object.__setattr__(self, key, v)
+
+    def lateral_std_mm(self, t_mm: NDArray | float) -> NDArray | float:
+        """Calibration spread of the spot across the beam at range ``t_mm`` (per axis), mm."""
+        return np.sqrt(self.origin_std_mm**2 + (np.asarray(t_mm) * self.direction_std_rad) ** 2)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"name": self.name, "color": self.color, "origin_mm": [float(v) for v in self.origin_mm],
-                "direction": [float(v) for v in self.direction]}
+        d: dict[str, Any] = {"name": self.name, "color": self.color, "origin_mm": [float(v) for v in self.origin_mm],
+                             "direction": [float(v) for v in self.direction]}
+        if self.direction_std_rad or self.origin_std_mm:
+            d["direction_std_deg"] = float(np.degrees(self.direction_std_rad))
+            d["origin_std_mm"] = self.origin_std_mm
+        return d
 
 
 @dataclass(frozen=True)
@@ -104,6 +126,11 @@ class BeamRig:
     def colors(self) -> list[str]:
         return [b.color for b in self.beams]
 
+    def lateral_std_mm(self, t_mm: NDArray) -> NDArray[np.float64]:
+        """Calibration spread (M,) mm of each beam's spot at ranges ``t_mm`` (M,)."""
+        return np.array([b.lateral_std_mm(t) for b, t in zip(self.beams, np.broadcast_to(t_mm, (len(self),)),
+                                                             strict=True)], float)
+
     def beam(self, name: str) -> Beam:
         for b in self.beams:
             if b.name == name:
@@ -137,7 +164,13 @@ def rig_from_dict(data: dict[str, Any], source: str = "rig", frame: str = "cam")
             if key not in b:
                 raise InputError(f"{where}: missing key '{key}'")
         try:
-            out.append(Beam(str(b["name"]), str(b["color"]), b["origin_mm"], b["direction"]))
+            ds = b.get("direction_std_deg", 0.0)
+            os_ = b.get("origin_std_mm", 0.0)
+            if isinstance(ds, bool) or not isinstance(ds, (int, float)) or isinstance(os_, bool) or not isinstance(
+                    os_, (int, float)):
+                raise InputError("direction_std_deg and origin_std_mm must be numbers")
+            out.append(Beam(str(b["name"]), str(b["color"]), b["origin_mm"], b["direction"], float(np.radians(ds)),
+                            float(os_)))
         except InputError as exc:
             raise InputError(f"{where}: {exc}") from None
     try:

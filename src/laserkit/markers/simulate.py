@@ -24,13 +24,17 @@ def rig_in_frame(rig: BeamRig, dst_from_rig: Pose, frame: str | None = None) -> 
     return BeamRig(beams, frame or dst_from_rig.dst)
 
 
-def perturb_rig(rig: BeamRig, angle_std_rad: float, origin_std_mm: float, rng: np.random.Generator) -> BeamRig:
-    """A rig with installation errors: each beam's direction tilted by a random small angle
-    (std per axis) and its origin moved (std per axis)."""
+def perturb_rig(rig: BeamRig, angle_std_rad: float, origin_std_mm: float, rng: np.random.Generator,
+                declare: bool = False) -> BeamRig:
+    """A rig with random errors: each beam's direction tilted by a small angle (std per axis)
+    and its origin moved (std per axis). With ``declare`` the beams carry those standard
+    deviations as their calibration uncertainty (a calibrated rig as the estimators get it)."""
     beams = []
     for b in rig.beams:
         d = b.direction + rng.normal(0.0, angle_std_rad, 3)
-        beams.append(Beam(b.name, b.color, b.origin_mm + rng.normal(0.0, origin_std_mm, 3), d))
+        o = b.origin_mm + rng.normal(0.0, origin_std_mm, 3)
+        beams.append(Beam(b.name, b.color, o, d, angle_std_rad if declare else 0.0,
+                          origin_std_mm if declare else 0.0))
     return BeamRig(tuple(beams), rig.frame)
 
 

@@ -230,6 +230,18 @@ def _paper_covariance(camera: CameraModel, rig: BeamRig, uv: NDArray, sig: NDArr
     return J @ S @ J.T
 
 
+def _calibration_sigma_px(camera: CameraModel, rig: BeamRig, params: NDArray) -> NDArray[np.float64]:
+    """Per-spot image spread (px) from the beams' calibration uncertainty at the plane ``params``."""
+    if not any(b.direction_std_rad or b.origin_std_mm for b in rig.beams):
+        return np.zeros(len(rig))
+    plane = plane_from_params(params)
+    nb = rig.directions @ plane.normal
+    t = (plane.distance_mm - rig.origins @ plane.normal) / np.where(np.abs(nb) < 1e-12, np.nan, nb)
+    X = rig.origins + t[:, None] * rig.directions
+    px_per_mm = camera.fx / np.maximum(X[:, 2], 1e-9)
+    return rig.lateral_std_mm(t) * px_per_mm
+
+
 def assign_spots_to_own_beams(
     camera: CameraModel, rig: BeamRig, spots: Sequence[Spot], *, gate_px: float = 4.0, min_beams: int = 3,
 ) -> list[dict[str, int]]:
@@ -322,6 +334,12 @@ def estimate_subject(
         sig = np.sqrt(np.array([spots[k].sigma_px for k in a.values()]) ** 2 + sigma_floor_px**2)
         try:
             p, cov, resid, chi2 = solve_subject_ml(camera, sub, uv, sig)
+            cal = _calibration_sigma_px(camera, sub, p)
+            if np.any(cal > 0):
+                # The beams' calibration uncertainty spreads the predicted spots: add it to the
+                # noise at the ranges of this solution, and solve again.
+                sig = np.sqrt(sig**2 + cal**2)
+                p, cov, resid, chi2 = solve_subject_ml(camera, sub, uv, sig, p)
         except EstimationError as exc:
             scored.append((np.inf, a, None, str(exc)))
             continue

@@ -1,0 +1,260 @@
+"""The published projection-marker experiments, reproduced with the renderer.
+
+For every experiment: images rendered from the published geometry (2592x1944, f = 12 mm; beams
+installed with realistic errors; noise from the rendering), spots detected, the wall and camera
+2's pose estimated by ``paper`` (nominal beams, as published) and ``ml`` (calibrated beams), and
+the errors compared with the published maxima and with the Cramer-Rao bound computed from the
+detected spots' own predicted noise.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from laserkit.apps.inspect import InspectSetup, inspect_scene, pose_error
+from laserkit.camera import inspect_camera
+from laserkit.errors import EstimationError
+from laserkit.geometry import Plane, Pose
+from laserkit.laser.spots import detect_spots
+from laserkit.markers.bounds import objective_crb, subject_crb
+from laserkit.markers.objective import estimate_objective
+from laserkit.markers.rig import objective_rig, subject_rig
+from laserkit.markers.simulate import perturb_rig
+from laserkit.markers.subject import estimate_subject
+from laserkit.markers.wall import normal_from_angles
+from laserkit.sim import render
+
+__all__ = ["run", "markdown", "PUBLISHED", "INSTALL_ERROR", "CALIBRATION_RESIDUAL"]
+
+# Published maxima (the systems we start from).
+PUBLISHED = {
+    "subject_distance_pct": 2.8,
+    "subject_theta_x_alone_deg": 0.5,
+    "subject_theta_y_alone_deg": 6.6,
+    "subject_both_theta_x_deg": 2.6,
+    "subject_both_theta_y_deg": 11.7,
+    "objective_x_mm": 2.5,
+    "objective_y_mm": 19.0,
+    "objective_z_mm": 32.0,
+    "objective_theta_x_deg": 12.5,
+    "objective_theta_y_deg": 4.0,
+    "objective_theta_z_deg": 1.7,
+}
+# Beams as installed deviate from the design by this (std per axis): direction rad, origin mm.
+INSTALL_ERROR = (np.radians(0.3), 0.5)
+# What remains after beam calibration (std per axis), assumed from laserkit rig calibrate.
+CALIBRATION_RESIDUAL = (np.radians(0.002), 0.02)
+# Laser pointer power: the spots stay visible at 7 m (and saturate near the camera).
+POWER_MW = 0.05
+# The paper method uses the design rig: its spots are found with a gate wide enough for the
+# installation error (0.3 deg is 37 mm at 7 m).
+PAPER_GATE_PX = 150.0
+# Calibration draws evaluated on every rendered image (the images depend only on the beams
+# as installed, so each draw costs an estimate, not a render).
+CAL_DRAWS = 4
+
+POSITIONS = [(-300, -35, 300), (-300, -35, 600), (-200, -35, 300), (-200, -35, 600), (200, -35, 300),
+             (200, -35, 600), (300, -35, 600)]
+
+
+def _rigs(seed: int) -> dict[str, Any]:
+    rng = np.random.default_rng(seed)
+    nominal1, nominal2 = subject_rig(), objective_rig()
+    true1 = perturb_rig(nominal1, *INSTALL_ERROR, rng)
+    true2 = perturb_rig(nominal2, *INSTALL_ERROR, rng)
+    cal1 = [perturb_rig(true1, *CALIBRATION_RESIDUAL, rng, declare=True) for _ in range(CAL_DRAWS)]
+    cal2 = [perturb_rig(true2, *CALIBRATION_RESIDUAL, rng, declare=True) for _ in range(CAL_DRAWS)]
+    return {"nominal1": nominal1, "nominal2": nominal2, "true1": true1, "true2": true2, "cal1": cal1, "cal2": cal2}
+
+
+def _wall(tx_deg: float, ty_deg: float, axis_mm: float) -> Plane:
+    n = normal_from_angles(np.radians(tx_deg), np.radians(ty_deg))
+    return Plane(n, axis_mm * n[2])
+
+
+def _subject_point(rigs: dict, plane: Plane, seed: int) -> dict[str, Any]:
+    cam = inspect_camera("cam1")
+    setup = InspectSetup(cam, rigs["nominal1"], plane, true_rig1=rigs["true1"], power_mw=POWER_MW, seed=seed)
+    img = render(inspect_scene(setup), "cam1").image
+    spots = detect_spots(img, ("red",)).spots
+    row: dict[str, Any] = {"paper": [], "ml": []}
+    runs = [("paper", rigs["nominal1"], PAPER_GATE_PX)] + [("ml", r, 4.0) for r in rigs["cal1"]]
+    for method, rig, gate in runs:
+        try:
+            sv = estimate_subject(cam, rig, spots, method=method, gate_px=gate)
+            row[method].append({"distance_mm": sv.distance_mm, "theta_x_deg": float(np.degrees(sv.theta_x)),
+                                "theta_y_deg": float(np.degrees(sv.theta_y))})
+        except EstimationError as exc:
+            row[method].append({"error": str(exc)})
+    sig = float(np.mean([s.sigma_px for s in spots])) if spots else 0.05
+    b = subject_crb(cam, rigs["true1"], plane, sig)
+    row["crb"] = {"distance_mm": b.distance_std_mm, "theta_x_deg": float(np.degrees(b.theta_x_std_rad)),
+                  "theta_y_deg": float(np.degrees(b.theta_y_std_rad)), "sigma_px": sig}
+    return row
+
+
+def _objective_point(rigs: dict, plane: Plane, truth: Pose, seed: int) -> dict[str, Any]:
+    cam1, cam2 = inspect_camera("cam1"), inspect_camera("cam2")
+    setup = InspectSetup(cam1, rigs["nominal1"], plane, cam2, rigs["nominal2"], truth, true_rig1=rigs["true1"],
+                         true_rig2=rigs["true2"], power_mw=POWER_MW, seed=seed)
+    sc = inspect_scene(setup)
+    img1, img2 = render(sc, "cam1").image, render(sc, "cam2").image
+    s1 = detect_spots(img1, ("green", "red")).spots
+    s2 = detect_spots(img2, ("green", "red")).spots
+    row: dict[str, Any] = {"paper": [], "ml": [], "fused": []}
+    runs = [("paper", rigs["nominal1"], rigs["nominal2"], None, None, PAPER_GATE_PX)]
+    for r1, r2 in zip(rigs["cal1"], rigs["cal2"], strict=True):
+        runs += [("ml", r1, r2, None, None, 4.0), ("fused", r1, r2, cam2, s2, 4.0)]
+    for name, r1, r2, c2, sp2, gate in runs:
+        try:
+            ov = estimate_objective(cam1, r1, r2, s1, method="paper" if name == "paper" else "ml", cam2=c2,
+                                    spots2=sp2, gate_px=gate)
+            dpos, drot = pose_error(ov.cam1_from_cam2, truth)
+            row[name].append({"position_error_mm": dpos.tolist(), "rotation_error_deg": np.degrees(drot).tolist()})
+        except EstimationError as exc:
+            row[name].append({"error": str(exc)})
+    sig = float(np.mean([s.sigma_px for s in s1])) if s1 else 0.05
+    for name, c2 in (("crb", None), ("crb_fused", cam2)):
+        try:
+            b = objective_crb(cam1, rigs["true1"], rigs["true2"], plane, truth, sig, c2)
+            row[name] = {"position_mm": b.position_std_mm.tolist(), "rotation_deg": np.degrees(b.rotation_std_rad)
+                         .tolist()}
+        except EstimationError as exc:
+            row[name] = {"error": str(exc)}
+    row["sigma_px"] = sig
+    return row
+
+
+def run(quick: bool = False, progress: Callable[[int, int], None] | None = None, seed: int = 0) -> dict[str, Any]:
+    """Run all experiments; ``quick`` uses a few points of each sweep (for tests)."""
+    rigs = _rigs(seed)
+    dists = [1000.0, 4000.0, 7000.0] if quick else list(np.arange(1000.0, 7001.0, 500.0))
+    angles = [-20.0, 0.0, 20.0] if quick else list(np.arange(-20.0, 20.1, 5.0))
+    tilts = [0.0, 30.0] if quick else list(np.arange(0.0, 60.1, 5.0))
+    positions = POSITIONS[:2] if quick else POSITIONS
+    jobs: list[tuple[str, Any, Callable[[], dict[str, Any]]]] = []
+    for d in dists:
+        jobs.append(("subject_distance", d, lambda d=d: _subject_point(rigs, _wall(0, 0, d), int(d))))
+    for a in angles:
+        jobs.append(("subject_theta_x", a, lambda a=a: _subject_point(rigs, _wall(a, 0, 300.0), 111 + int(a))))
+        jobs.append(("subject_theta_y", a, lambda a=a: _subject_point(rigs, _wall(0, a, 300.0), 131 + int(a))))
+        jobs.append(("subject_both", a, lambda a=a: _subject_point(rigs, _wall(a, a, 300.0), 151 + int(a))))
+    for k, pos in enumerate(positions):
+        truth = Pose.from_rt(np.eye(3), pos, "cam1", "cam2")
+        jobs.append(("objective_position", list(pos), lambda t=truth, k=k: _objective_point(
+            rigs, Plane([0.0, 0.0, 1.0], 1800.0), t, 100 + k)))
+    for axis, label in enumerate(("objective_theta_x", "objective_theta_y", "objective_theta_z")):
+        for t in tilts:
+            rot = np.zeros(3)
+            rot[axis] = t
+            truth = Pose.from_rt(Rotation.from_euler("xyz", rot, degrees=True).as_matrix(), (0.0, -35.0, 1500.0),
+                                 "cam1", "cam2")
+            jobs.append((label, t, lambda tr=truth, s=200 + axis * 20 + int(t): _objective_point(
+                rigs, Plane([0.0, 0.0, 1.0], 1900.0), tr, s)))
+    results: dict[str, list[dict[str, Any]]] = {}
+    for i, (name, x, job) in enumerate(jobs):
+        row = job()
+        row["x"] = x
+        results.setdefault(name, []).append(row)
+        if progress:
+            progress(i + 1, len(jobs))
+    return {"experiments": results, "summary": _summary(results), "quick": quick,
+            "install_error": {"direction_deg": float(np.degrees(INSTALL_ERROR[0])), "origin_mm": INSTALL_ERROR[1]},
+            "calibration_residual": {"direction_deg": float(np.degrees(CALIBRATION_RESIDUAL[0])),
+                                     "origin_mm": CALIBRATION_RESIDUAL[1]}}
+
+
+def _stats(values: list[float | None]) -> dict[str, Any]:
+    v = np.array([x for x in values if x is not None and np.isfinite(x)], float)
+    failed = sum(1 for x in values if x is None)
+    if v.size == 0:
+        return {"max": None, "rms": None, "n": 0, "failed": failed}
+    return {"max": float(np.abs(v).max()), "rms": float(np.sqrt(np.mean(v**2))), "n": int(v.size), "failed": failed}
+
+
+def _summary(results: dict[str, list[dict[str, Any]]]) -> list[dict[str, Any]]:
+    rows = []
+
+    def subj(exp: str, key: str, truth: Callable[[Any], float], published: float | None, unit: str,
+             pct: bool = False) -> None:
+        pts = results.get(exp, [])
+        if not pts:
+            return
+        out: dict[str, Any] = {"experiment": exp, "quantity": key + ("_pct" if pct else ""),
+                               "unit": "%" if pct else unit, "published_max": published}
+        for m in ("paper", "ml"):
+            errs = []
+            for p in pts:
+                for est in p[m]:
+                    if "error" in est:
+                        errs.append(None)
+                        continue
+                    e = est[key] - truth(p["x"])
+                    errs.append(100.0 * e / truth(p["x"]) if pct else e)
+            out[m] = _stats(errs)
+        crb = [p["crb"][key] / (truth(p["x"]) / 100.0) if pct else p["crb"][key] for p in pts]
+        out["crb_rms"] = float(np.sqrt(np.mean(np.square(crb))))
+        rows.append(out)
+
+    subj("subject_distance", "distance_mm", lambda x: float(x), PUBLISHED["subject_distance_pct"], "mm", pct=True)
+    subj("subject_distance", "distance_mm", lambda x: float(x), None, "mm")
+    subj("subject_theta_x", "theta_x_deg", lambda x: float(x), PUBLISHED["subject_theta_x_alone_deg"], "deg")
+    subj("subject_theta_y", "theta_y_deg", lambda x: float(x), PUBLISHED["subject_theta_y_alone_deg"], "deg")
+    subj("subject_both", "theta_x_deg", lambda x: float(x), PUBLISHED["subject_both_theta_x_deg"], "deg")
+    subj("subject_both", "theta_y_deg", lambda x: float(x), PUBLISHED["subject_both_theta_y_deg"], "deg")
+
+    def obj(exp: str, comp: int, kind: str, published: float | None) -> None:
+        pts = results.get(exp, [])
+        if not pts:
+            return
+        key = "position_error_mm" if kind == "position" else "rotation_error_deg"
+        ckey = "position_mm" if kind == "position" else "rotation_deg"
+        out: dict[str, Any] = {"experiment": exp, "quantity": f"{kind}_{'xyz'[comp]}",
+                               "unit": "mm" if kind == "position" else "deg", "published_max": published}
+        for m in ("paper", "ml", "fused"):
+            out[m] = _stats([None if "error" in est else est[key][comp] for p in pts for est in p[m]])
+        for c in ("crb", "crb_fused"):
+            vals = [None if "error" in p[c] else p[c][ckey][comp] for p in pts]
+            fin = [v for v in vals if v is not None and np.isfinite(v)]
+            out[c + "_rms"] = float(np.sqrt(np.mean(np.square(fin)))) if len(fin) == len(vals) and fin else None
+        rows.append(out)
+
+    for c, key in enumerate(("objective_x_mm", "objective_y_mm", "objective_z_mm")):
+        obj("objective_position", c, "position", PUBLISHED[key])
+    for c, (exp, key) in enumerate((("objective_theta_x", "objective_theta_x_deg"),
+                                    ("objective_theta_y", "objective_theta_y_deg"),
+                                    ("objective_theta_z", "objective_theta_z_deg"))):
+        obj(exp, c, "rotation", PUBLISHED[key])
+    return rows
+
+
+def _f(v: Any, nd: int = 3) -> str:
+    if v is None:
+        return "-"
+    return f"{v:.{nd}g}"
+
+
+def markdown(result: dict[str, Any]) -> str:
+    """The summary as a Markdown table."""
+    lines = ["| experiment | quantity | published max | paper max / RMS | ml max / RMS | fused max / RMS | "
+             "CRB RMS (alone / fused) | published / ml max |",
+             "|---|---|---|---|---|---|---|---|"]
+    for r in result["summary"]:
+        def cell(m: str, r: dict[str, Any] = r) -> str:
+            s = r.get(m)
+            if not s:
+                return "n/a"
+            fail = f" ({s['failed']} failed)" if s["failed"] else ""
+            return f"{_f(s['max'])} / {_f(s['rms'])}{fail}"
+
+        crb = f"{_f(r.get('crb_rms'))}" + (f" / {_f(r.get('crb_fused_rms'))}" if "crb_fused_rms" in r else "")
+        best = r.get("fused", r.get("ml"))
+        ratio = (r["published_max"] / best["max"] if r["published_max"] and best and best["max"] else None)
+        lines.append(f"| {r['experiment']} | {r['quantity']} ({r['unit']}) | {_f(r['published_max'])} | "
+                     f"{cell('paper')} | {cell('ml')} | {cell('fused') if 'fused' in r else 'n/a'} | {crb} | "
+                     f"{_f(ratio)} |")
+    return "\n".join(lines)

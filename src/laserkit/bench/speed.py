@@ -1,0 +1,110 @@
+"""Speed of the core paths, each beside a baseline measured in the same run.
+
+Times are CPU seconds of this process (``time.process_time``) with OpenCV limited to one
+thread, medians of repeats: the machines are shared, and wall-clock times move with the load.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+__all__ = ["run", "markdown", "median_cpu_s", "machine"]
+
+
+def median_cpu_s(fn: Callable[[], Any], repeats: int, warmup: int = 1) -> float:
+    """Median CPU time of ``fn`` over ``repeats`` calls, seconds."""
+    for _ in range(warmup):
+        fn()
+    ts = []
+    for _ in range(repeats):
+        t0 = time.process_time()
+        fn()
+        ts.append(time.process_time() - t0)
+    return float(np.median(ts))
+
+
+def machine() -> dict[str, Any]:
+    import cv2
+
+    return {"processor": platform.processor() or platform.machine(), "cpus": os.cpu_count(),
+            "python": platform.python_version(), "numpy": np.__version__, "opencv": cv2.__version__,
+            "load_avg": [round(v, 2) for v in os.getloadavg()]}
+
+
+def run(quick: bool = False, progress: Callable[[int, int], None] | None = None) -> dict[str, Any]:
+    """Measure the renderer, the spot detector and the markers' solvers against baselines."""
+    import cv2
+
+    from laserkit.apps.inspect import InspectSetup, inspect_scene
+    from laserkit.camera import inspect_camera, webcam_camera
+    from laserkit.geometry import Plane, Pose
+    from laserkit.laser.spots import detect_spots
+    from laserkit.markers.objective import estimate_objective
+    from laserkit.markers.rig import objective_rig, subject_rig
+    from laserkit.markers.subject import estimate_subject
+    from laserkit.sim import render
+
+    threads = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    reps = 3 if quick else 7
+    rows: list[dict[str, Any]] = []
+    try:
+        truth = Pose.from_rt(Rotation.from_euler("xyz", [8.0, -5.0, 2.0], degrees=True).as_matrix(),
+                             [200.0, -35.0, 600.0], "cam1", "cam2")
+        plane = Plane([0.0, 0.0, 1.0], 1800.0)
+        for cam in (webcam_camera("cam1"), inspect_camera("cam1")):
+            setup = InspectSetup(cam, subject_rig(), plane, cam.with_(name="cam2"), objective_rig(), truth)
+            sc = inspect_scene(setup)
+            frame = render(sc, "cam1").image
+            t_render = median_cpu_s(lambda sc=sc: render(sc, "cam1"), max(2, reps // 2))
+            t_copy = median_cpu_s(lambda f=frame: f.copy(), 20)
+            t_blur = median_cpu_s(lambda f=frame: cv2.GaussianBlur(f, (0, 0), 0.7), 10)
+            rows.append({"task": f"render {cam.width}x{cam.height} RGB frame (8 spots, textured wall)",
+                         "cpu_ms": 1e3 * t_render, "baseline": "cv2.GaussianBlur of the frame",
+                         "baseline_ms": 1e3 * t_blur, "ratio": t_render / t_blur, "copy_ms": 1e3 * t_copy})
+            if progress:
+                progress(len(rows), 7)
+            colors = ("green", "red")
+            t_det = median_cpu_s(lambda f=frame, c=colors: detect_spots(f, c), reps)
+            rows.append({"task": f"detect spots, {cam.width}x{cam.height}", "cpu_ms": 1e3 * t_det,
+                         "baseline": "cv2.GaussianBlur of the frame", "baseline_ms": 1e3 * t_blur,
+                         "ratio": t_det / t_blur, "copy_ms": 1e3 * t_copy})
+        spots = detect_spots(frame, ("green", "red")).spots
+        frame2 = render(sc, "cam2").image
+        spots2 = detect_spots(frame2, ("green", "red")).spots
+        cam = inspect_camera("cam1")
+        rig1, rig2 = subject_rig(), objective_rig()
+        t_subj = median_cpu_s(lambda: estimate_subject(cam, rig1, spots), reps * 3)
+        rows.append({"task": "subject view (ml), correspondence included", "cpu_ms": 1e3 * t_subj})
+        t_obj = median_cpu_s(lambda: estimate_objective(cam, rig1, rig2, spots), reps)
+        rows.append({"task": "objective view (ml, camera 1 alone), correspondence included", "cpu_ms": 1e3 * t_obj})
+        t_fus = median_cpu_s(lambda: estimate_objective(cam, rig1, rig2, spots, cam2=cam, spots2=spots2), reps)
+        rows.append({"task": "objective view (ml, fused), correspondence included", "cpu_ms": 1e3 * t_fus})
+        rows.append({"task": "detection + objective (alone), 2592x1944 frame", "cpu_ms": 1e3 * (t_det + t_obj),
+                     "target_ms": 50.0})
+        if progress:
+            progress(7, 7)
+    finally:
+        cv2.setNumThreads(threads)
+    return {"rows": rows, "machine": machine(), "quick": quick}
+
+
+def markdown(result: dict[str, Any]) -> str:
+    lines = ["| task | CPU ms (median) | baseline | baseline ms | ratio |", "|---|---|---|---|---|"]
+    for r in result["rows"]:
+        b = r.get("baseline", "")
+        extra = f" (target {r['target_ms']:.0f})" if "target_ms" in r else ""
+        lines.append(f"| {r['task']} | {r['cpu_ms']:.1f}{extra} | {b} | "
+                     f"{r['baseline_ms']:.1f} | {r['ratio']:.1f} |" if b else
+                     f"| {r['task']} | {r['cpu_ms']:.1f}{extra} | | | |")
+    m = result["machine"]
+    lines += ["", f"Machine: {m['processor']}, {m['cpus']} CPUs, Python {m['python']}, numpy {m['numpy']}, "
+                  f"OpenCV {m['opencv']} (1 thread), load average {m['load_avg']}."]
+    return "\n".join(lines)
