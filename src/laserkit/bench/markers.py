@@ -258,3 +258,89 @@ def markdown(result: dict[str, Any]) -> str:
                      f"{cell('paper')} | {cell('ml')} | {cell('fused') if 'fused' in r else 'n/a'} | {crb} | "
                      f"{_f(ratio)} |")
     return "\n".join(lines)
+
+
+def plot(result: dict[str, Any], out_dir: str) -> list[str]:
+    """The published experiments' plots: errors vs distance and vs angle, paper vs ml (and
+    fused), with the bound (noise and calibration) as a band. Returns the PNG paths."""
+    import os
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    os.makedirs(out_dir, exist_ok=True)
+    ex = result["experiments"]
+    files = []
+
+    def est_values(pts: list, method: str, fn: Callable[[dict, Any], float]) -> tuple[list, list]:
+        xs, ys = [], []
+        for p in pts:
+            for e in p[method]:
+                if "error" not in e:
+                    xs.append(p["x"])
+                    ys.append(fn(e, p["x"]))
+        return xs, ys
+
+    # Subject view: distance error vs distance.
+    pts = ex.get("subject_distance", [])
+    if pts:
+        fig, ax = plt.subplots(figsize=(6.5, 4))
+        for m, style in (("paper", "s"), ("ml", "o")):
+            xs, ys = est_values(pts, m, lambda e, x: abs(e["distance_mm"] - x))
+            ax.semilogy(xs, np.maximum(ys, 1e-3), style, alpha=0.7, label=m)
+        d = [p["x"] for p in pts]
+        ax.semilogy(d, [p["crb"]["distance_mm"] for p in pts], "k-", label="bound (1 sigma)")
+        ax.semilogy(d, [PUBLISHED["subject_distance_pct"] / 100 * x for x in d], "r--", label="published max (2.8 %)")
+        ax.set_xlabel("wall distance (mm)")
+        ax.set_ylabel("|distance error| (mm)")
+        ax.set_title("Subject view: distance error vs distance")
+        ax.legend()
+        fig.tight_layout()
+        f = os.path.join(out_dir, "markers_subject_distance.png")
+        fig.savefig(f, dpi=110)
+        plt.close(fig)
+        files.append(f)
+    # Subject view: angle errors vs angle at 300 mm.
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.8), sharey=True)
+    for ax, (exp, key, pub) in zip(axes, (("subject_theta_x", "theta_x_deg", "subject_theta_x_alone_deg"),
+                                          ("subject_theta_y", "theta_y_deg", "subject_theta_y_alone_deg"),
+                                          ("subject_both", "theta_y_deg", "subject_both_theta_y_deg")), strict=True):
+        pts = ex.get(exp, [])
+        for m, style in (("paper", "s"), ("ml", "o")):
+            xs, ys = est_values(pts, m, lambda e, x, key=key: abs(e[key] - x))
+            ax.semilogy(xs, np.maximum(ys, 1e-5), style, alpha=0.7, label=m)
+        if pts:
+            ax.semilogy([p["x"] for p in pts], [p["crb"][key] for p in pts], "k-", label="bound (1 sigma)")
+        ax.axhline(PUBLISHED[pub], color="r", ls="--", label="published max")
+        ax.set_title(f"{exp.replace('subject_', '')}: {key}")
+        ax.set_xlabel("angle (deg)")
+    axes[0].set_ylabel("|angle error| (deg)")
+    axes[0].legend(fontsize=8)
+    fig.suptitle("Subject view at 300 mm")
+    fig.tight_layout()
+    f = os.path.join(out_dir, "markers_subject_angles.png")
+    fig.savefig(f, dpi=110)
+    plt.close(fig)
+    files.append(f)
+    # Objective view: posture sweeps.
+    fig, axes = plt.subplots(1, 3, figsize=(12, 3.8), sharey=True)
+    for comp, (ax, exp) in enumerate(zip(axes, ("objective_theta_x", "objective_theta_y", "objective_theta_z"),
+                                         strict=True)):
+        pts = ex.get(exp, [])
+        for m, style in (("paper", "s"), ("ml", "o"), ("fused", "^")):
+            xs, ys = est_values(pts, m, lambda e, x, c=comp: abs(e["rotation_error_deg"][c]))
+            ax.semilogy(xs, np.maximum(ys, 1e-5), style, alpha=0.7, label=m)
+        ax.axhline(PUBLISHED[exp + "_deg"], color="r", ls="--", label="published max")
+        ax.set_title(exp.replace("objective_", "camera 2 "))
+        ax.set_xlabel("angle (deg)")
+    axes[0].set_ylabel("|rotation error| (deg)")
+    axes[0].legend(fontsize=8)
+    fig.suptitle("Objective view: posture, wall at 1900 mm")
+    fig.tight_layout()
+    f = os.path.join(out_dir, "markers_objective_posture.png")
+    fig.savefig(f, dpi=110)
+    plt.close(fig)
+    files.append(f)
+    return files
