@@ -23,7 +23,7 @@ __all__ = ["register", "add_board_arguments", "board_from_args", "expand_images"
            "CALIBRATE_SUBCOMMANDS"]
 
 #: Modules that add a subcommand to ``laserkit calibrate`` (each has ``register(calibrate_sub)``).
-CALIBRATE_MODULES: tuple[str, ...] = ()
+CALIBRATE_MODULES: tuple[str, ...] = ("laserkit.cli.cmd_calibrate_sheet",)
 
 
 # ---------------------------------------------------------------------------------- shared options

@@ -347,7 +347,7 @@ def _measure_better(hm: HeightMap, labels: NDArray[np.int32], k: int, heights: d
     corners = np.array([ctr - L / 2 * u - W / 2 * v, ctr + L / 2 * u - W / 2 * v,
                         ctr + L / 2 * u + W / 2 * v, ctr - L / 2 * u + W / 2 * v])
     area = float(inside.sum()) * hm.cell_mm**2
-    vol = float(np.sum(np.where(valid & inside, z, H))) * hm.cell_mm**2
+    vol = float(np.sum(np.where(valid, z, H)[inside])) * hm.cell_mm**2
     return Piece(np.array([ctr[0], ctr[1], H / 2]), wrap_orientation(orient), L, W, H, area, vol, corners, k,
                  float(hole.mean()) if hole.size else 0.0, "better")
 

@@ -4,7 +4,7 @@ Two steps, both vectorised over all columns of a chunk of frames:
 
 * :func:`extract_profiles`: one stripe row per column and frame. The ``"fast"`` method takes the
   brightest row of each column (inside a band of rows, see :func:`row_band`), measures the peak
-  above the local background (the lower of the two flank means 3-4 px away) and refines it with
+  above the local background (the lower of the two flank means 5-6 px away) and refines it with
   the 3-point Gaussian (log-parabola) fit, or the plateau's centre where the peak is saturated.
   It is written here rather than calling :func:`laserkit.laser.stripes.extract_stripe_batch`
   because that extractor (candidate lists, continuity tracking, Steger refinement) costs about
@@ -34,7 +34,7 @@ from laserkit.geometry import Plane, Pose, intersect_rays_plane
 __all__ = ["Profiles", "extract_profiles", "SheetLUT", "row_band", "relative_peak", "PROFILE_METHODS"]
 
 PROFILE_METHODS = ("fast", "stripes")
-_HALF = 4  # half-window of the fast extractor, px
+_HALF = 6  # half-window of the fast extractor, px
 _CHUNK_PIXELS = 1 << 22  # frames per chunk: about 4 Mpx
 
 

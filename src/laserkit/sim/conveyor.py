@@ -25,6 +25,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -141,11 +142,14 @@ class ConveyorRig:
 
     @classmethod
     def design(cls, largest_piece_mm: float = 120.0, *, camera: CameraModel | None = None,
-               focal_length_mm: float = 4.0, pixel_um: float = 5.6, **kw: Any) -> ConveyorRig:
+               focal_length_mm: float = 4.0, **kw: Any) -> ConveyorRig:
         """A rig whose working distance follows the published rule for the largest piece:
-        ``working_distance_mm(FL, (L, L), sensor)`` (the piece fills the sensor's short side)."""
+        ``working_distance_mm(FL, (L, L), sensor)`` (the piece fills the sensor's short side).
+        The sensor size is the image size times the pixel pitch ``FL / f_px`` (5.6 um for the
+        4 mm lens of :func:`mono_camera`; a camera scaled to half the pixels has twice the
+        pitch, so the working distance and the field of view stay the same)."""
         cam = camera or mono_camera("profiler")
-        sensor_mm = (cam.width * pixel_um * 1e-3, cam.height * pixel_um * 1e-3)
+        sensor_mm = (cam.width * focal_length_mm / cam.fx, cam.height * focal_length_mm / cam.fy)
         wd = working_distance_mm(focal_length_mm, (largest_piece_mm, largest_piece_mm), sensor_mm)
         return cls(camera=cam, working_distance_mm=wd, **kw)
 
@@ -189,15 +193,21 @@ class ConveyorRig:
         return self.camera.with_(height=v1 - v0, cy=self.camera.cy - v0)
 
 
+@lru_cache(maxsize=256)
+def _texture(base: tuple[float, float, float], amplitude: float, scale_mm: float, seed: int) -> Noise:
+    """One Noise texture per parameters: its tile is made once and reused by every frame."""
+    return Noise(np.asarray(base, np.float32), amplitude, scale_mm, seed=seed)
+
+
 def _belt(rig: ConveyorRig, travel_mm: float) -> PlanePatch:
-    tex = Noise(np.full(3, rig.belt_albedo, np.float32), 0.10, 5.0, seed=7)
+    tex = _texture((rig.belt_albedo,) * 3, 0.10, 5.0, 7)
     return PlanePatch(Pose.identity("world", "belt"), None, tex, "belt", texture_origin_mm=(0.0, -travel_mm))
 
 
 def _box(p: PieceSpec, travel_mm: float) -> Box:
     R = rot_z(p.angle_rad)
     pose = Pose.from_rt(R, [p.center_xy_mm[0], p.center_xy_mm[1] + travel_mm, p.height_mm / 2], "world", p.name)
-    tex = Noise(np.asarray(CORK_RGB, np.float32), 0.15, 3.0, seed=p.texture_seed)
+    tex = _texture(CORK_RGB, 0.15, 3.0, p.texture_seed)
     return Box(pose, (p.length_mm, p.width_mm, p.height_mm), tex, p.name)
 
 

@@ -40,7 +40,7 @@ from laserkit._fileio import atomic_write_text, dump_yaml, load_yaml_mapping
 from laserkit.camera.boards import Board, Chessboard, Detection, Rejection, detect_board
 from laserkit.camera.model import CameraModel
 from laserkit.errors import EstimationError, InputError
-from laserkit.geometry import Plane, PlaneFit, Pose, as_points, fit_plane, fit_plane_ransac, intersect_rays_plane
+from laserkit.geometry import Plane, PlaneFit, Pose, as_points, fit_plane_ransac, intersect_rays_plane
 
 __all__ = [
     "triangulate_pixels",
@@ -57,10 +57,13 @@ __all__ = [
     "sheet_from_mapping",
     "plane_gap_mm",
     "MIN_POINTS_PER_IMAGE",
+    "MIN_SPREAD_MM",
 ]
 
 #: An image whose board holds fewer laser points than this is rejected.
 MIN_POINTS_PER_IMAGE = 20
+#: The laser points must spread by at least this much (RMS, mm) across their main direction.
+MIN_SPREAD_MM = 2.0
 #: Smallest RANSAC inlier threshold, mm (the adaptive threshold never goes below it).
 MIN_THRESHOLD_MM = 0.2
 
@@ -469,18 +472,13 @@ def calibrate_sheet(
                               f"of {len(images)} ({why})")
     pts = np.concatenate([b.points_cam for b in used])
     idx = np.concatenate([np.full(b.points_cam.shape[0], i, np.int64) for i, b in enumerate(used)])
-    # One board pose gives points on a line; several coplanar board poses give the board's plane, not
-    # the sheet's: the laser lines must not all lie in one board plane.
-    try:
-        line_check = fit_plane(pts)
-    except EstimationError:
-        raise EstimationError("the laser points of all images lie on one line: move or tilt the board "
-                              "between images") from None
+    # One board pose gives points on a line: the points must spread across the line direction
+    # (several coplanar board poses would give the board's plane, not the sheet's: tilt the board).
     s = np.linalg.svd(pts - pts.mean(axis=0), compute_uv=False)
-    if s[1] < 1e-3 * s[0]:
-        raise EstimationError("the laser points of all images lie (nearly) on one line: move or tilt the board "
-                              "between images")
-    del line_check
+    spread = float(s[1] / np.sqrt(pts.shape[0]))
+    if spread < MIN_SPREAD_MM:
+        raise EstimationError(f"the laser points of all images lie on one line (RMS spread across it "
+                              f"{spread:.2f} mm < {MIN_SPREAD_MM} mm): move or tilt the board between images")
     fit, thr = _robust_fit(pts, threshold_mm, seed)
     if fit.inliers.sum() < 3 * MIN_POINTS_PER_IMAGE // 2:
         raise EstimationError(f"sheet fit kept only {int(fit.inliers.sum())} inlier points")
