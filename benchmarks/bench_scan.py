@@ -72,7 +72,7 @@ def render_cached(seed: int, n_pieces: int, touching: int, cache: Path, rig: Con
     frames = render_scan_frames(rig, pieces, travel, seed=seed)
     truth = [p.truth() for p in pieces]
     cache.mkdir(parents=True, exist_ok=True)
-    np.savez(f, frames=frames, travel=travel, truth=json.dumps(truth))
+    np.savez_compressed(f, frames=frames, travel=travel, truth=json.dumps(truth))
     return frames, travel, truth
 
 

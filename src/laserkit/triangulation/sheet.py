@@ -17,7 +17,9 @@ Calibration (:func:`calibrate_sheet`) from images of a chessboard crossed by the
 4. all images' points are fitted with RANSAC (3-point planes) and an SVD refit of the inliers;
    the threshold adapts to the data (3 robust standard deviations of a first fit's residuals,
    at least 0.2 mm). The result carries the RMS point-to-plane residual and the covariance of
-   the plane (tilts about the two in-plane axes and the offset, from the residual scatter).
+   the plane (tilts about the two in-plane axes and the offset): the jackknife over images
+   (which includes each board pose's error, shared by all points of an image), or with fewer
+   than 4 images the residual scatter's.
 
 At least two board poses that are not coplanar are needed (one board pose gives a line).
 
@@ -40,7 +42,7 @@ from laserkit._fileio import atomic_write_text, dump_yaml, load_yaml_mapping
 from laserkit.camera.boards import Board, Chessboard, Detection, Rejection, detect_board
 from laserkit.camera.model import CameraModel
 from laserkit.errors import EstimationError, InputError
-from laserkit.geometry import Plane, PlaneFit, Pose, as_points, fit_plane_ransac, intersect_rays_plane
+from laserkit.geometry import Plane, PlaneFit, Pose, as_points, fit_plane, fit_plane_ransac, intersect_rays_plane
 
 __all__ = [
     "triangulate_pixels",
@@ -319,6 +321,13 @@ class SheetCalibration:
         Board pose of each image used.
     threshold_mm : float
         The RANSAC inlier threshold that was used.
+    per_image : tuple of dict
+        Points, inliers, RMS and mean residual of each image.
+    covariance : ndarray, shape (3, 3)
+        Covariance of (tilt of n about e1 [rad], tilt about e2 [rad], d [mm]), (e1, e2) =
+        ``plane.basis()``: the jackknife over images (leave one image out, refit) when there are
+        at least 4 images -- it includes each board pose's own error, which the points of one
+        image share -- else the point-scatter estimate ``fit.covariance`` (noise only).
     """
 
     plane: Plane
@@ -330,6 +339,15 @@ class SheetCalibration:
     cam_from_board: tuple[Pose, ...]
     threshold_mm: float
     per_image: tuple[dict[str, Any], ...] = field(default=())
+    covariance: NDArray[np.float64] = field(default_factory=lambda: np.full((3, 3), np.nan))
+
+    def __post_init__(self) -> None:
+        c = np.asarray(self.covariance, np.float64)
+        if c.shape != (3, 3):
+            raise InputError(f"SheetCalibration.covariance: expected shape (3, 3), got {c.shape}")
+        if not np.all(np.isfinite(c)):
+            c = self.fit.covariance
+        object.__setattr__(self, "covariance", c)
 
     @property
     def rms_mm(self) -> float:
@@ -343,13 +361,14 @@ class SheetCalibration:
 
     @property
     def normal_std_deg(self) -> float:
-        """One-sigma uncertainty of the normal's direction, degrees (both tilt axes)."""
-        return float(np.degrees(self.fit.normal_std_rad))
+        """One-sigma uncertainty of the normal's direction, degrees (both tilt axes; see
+        ``covariance``)."""
+        return float(np.degrees(np.sqrt(self.covariance[0, 0] + self.covariance[1, 1])))
 
     @property
     def distance_std_mm(self) -> float:
         """One-sigma uncertainty of ``distance_mm`` (the offset at the camera centre), mm."""
-        return self.fit.distance_std_mm
+        return float(np.sqrt(self.covariance[2, 2]))
 
     @property
     def centroid_mm(self) -> NDArray[np.float64]:
@@ -363,7 +382,7 @@ class SheetCalibration:
         e1, e2 = self.plane.basis()
         c = self.centroid_mm
         J = np.array([e1 @ c, e2 @ c, -1.0])
-        return float(np.sqrt(max(J @ self.fit.covariance @ J, 0.0)))
+        return float(np.sqrt(max(J @ self.covariance @ J, 0.0)))
 
     def to_dict(self) -> dict[str, Any]:
         """Summary for JSON (units in the key names)."""
@@ -378,7 +397,8 @@ class SheetCalibration:
             "distance_std_mm": self.distance_std_mm,
             "offset_std_at_centroid_mm": self.offset_std_at_centroid_mm,
             "centroid_mm": [float(v) for v in self.centroid_mm],
-            "covariance": [[float(v) for v in row] for row in self.fit.covariance],
+            "covariance": [[float(v) for v in row] for row in self.covariance],
+            "covariance_noise": [[float(v) for v in row] for row in self.fit.covariance],
             "threshold_mm": self.threshold_mm,
             "per_image": list(self.per_image),
         }
@@ -496,8 +516,33 @@ def calibrate_sheet(
                     "mean_residual_mm": float(np.mean(r[inl])) if inl.any() else None,
                     "board_distance_mm": float(np.linalg.norm(b.cam_from_board.t_mm))})
     plane = Plane(fit.plane.normal, fit.plane.distance_mm, "cam")
+    cov = _jackknife_covariance(pts, idx, fit.inliers, plane) if len(used) >= 4 else fit.covariance
     return SheetCalibration(plane, fit, pts, idx, tuple(b.image for b in used), tuple(rejected),
-                            tuple(b.cam_from_board for b in used), thr, tuple(per))
+                            tuple(b.cam_from_board for b in used), thr, tuple(per), cov)
+
+
+def _jackknife_covariance(pts: NDArray[np.float64], idx: NDArray[np.int64], inliers: NDArray[np.bool_],
+                          plane: Plane) -> NDArray[np.float64]:
+    """Jackknife covariance over images of (tilt about e1, tilt about e2, d): refit the inliers
+    without each image in turn."""
+    e1, e2 = plane.basis()
+    ids = np.unique(idx[inliers])
+    th = []
+    for i in ids:
+        keep = inliers & (idx != i)
+        try:
+            p = fit_plane(pts[keep]).plane
+        except EstimationError:
+            continue
+        n = p.normal if p.normal @ plane.normal > 0 else -p.normal
+        d = p.distance_mm if p.normal @ plane.normal > 0 else -p.distance_mm
+        th.append([n @ e1, n @ e2, d])
+    t = np.asarray(th)
+    k = t.shape[0]
+    if k < 3:
+        return np.full((3, 3), np.nan)
+    dev = t - t.mean(axis=0)
+    return (k - 1) / k * dev.T @ dev
 
 
 # ---------------------------------------------------------------------------------- files
