@@ -12,7 +12,8 @@ them touching another), shot and read noise. Both chains (:mod:`laserkit.scan.pi
 the same scans; a measured piece matches a true one when its centre lies inside the true
 footprint (missed, split, merged, spurious counted), and errors are taken over one-to-one
 matches: centre (x, y distance), size (the larger of the length and width errors), orientation
-(modulo 180 deg), height.
+(modulo 180 deg), height. A third row applies the published measurement to the better chain's
+segmentation, to separate measurement from segmentation.
 
 Speed: CPU time (``time.process_time``, median of repeats, one core, OpenCV on one thread) of a
 whole 1000-frame scan from decoded frames to pieces (:func:`laserkit.scan.pipeline.scan_pieces`,
@@ -39,12 +40,17 @@ from typing import Any
 import numpy as np
 
 from laserkit.apps.scan_demo import compare_pieces
+from laserkit.scan.pieces import measure_pieces
 from laserkit.scan.pipeline import ScanSetup, scan_pieces
 from laserkit.scan.profiles import extract_profiles
 from laserkit.scan.simulate import default_step_mm, scan_travel_mm
 from laserkit.sim.conveyor import ConveyorRig, random_pieces, render_scan_frames
 
-__all__ = ["run", "format_markdown", "main", "render_cached"]
+__all__ = ["run", "format_markdown", "main", "render_cached", "figures", "METHOD_ROWS"]
+
+#: Rows of the accuracy table: the two chains, and the published measurement (gravity centre,
+#: Canny, Hough) applied to the better chain's segmentation.
+METHOD_ROWS = ("better", "paper", "paper_measure")
 
 
 def _cpu_median(fn: Callable[[], object], repeats: int) -> float:
@@ -86,8 +92,11 @@ def _accuracy(rig: ConveyorRig, seeds: Sequence[int], n_pieces: int, touching: i
             res = scan_pieces(frames, travel, rig.camera, rig.sheet_plane_cam, rig.camera_from_belt, method=method,
                               setup=setup)
             row[method] = compare_pieces(list(res.pieces), truth)
+            if method == "better":
+                # The published measurement on the better segmentation: the chains' measurement alone.
+                row["paper_measure"] = compare_pieces(measure_pieces(res.heightmap, res.labels, "paper"), truth)
         out["scans"].append(row)
-    for method in ("better", "paper"):
+    for method in METHOD_ROWS:
         errs = [e for s in out["scans"] for e in s[method]["errors"]]
         agg: dict[str, Any] = {k: int(sum(s[method][k] for s in out["scans"]))
                                for k in ("truth", "measured", "missed", "split", "merged", "spurious")}
@@ -155,6 +164,30 @@ def _geometry(angles: Sequence[float] = (10, 15, 20, 25, 30, 40)) -> list[dict[s
     return out
 
 
+def figures(out_dir: str | os.PathLike[str], cache: str | os.PathLike[str] | None = None, seed: int = 0
+            ) -> list[str]:
+    """The figures of docs/scan.md from scan ``seed``: height map with both chains' outlines
+    (truth dashed) and the point cloud."""
+    from laserkit.scan.figures import cloud_figure_png, heightmap_figure_png, save_figure
+
+    rig = ConveyorRig.design(120.0)
+    c = Path(cache) if cache else Path(tempfile.gettempdir()) / "laserkit-bench-scan"
+    frames, travel, truth = render_cached(seed, 6, 2, c, rig)
+    out = Path(out_dir)
+    files = []
+    for method in ("better", "paper"):
+        res = scan_pieces(frames, travel, rig.camera, rig.sheet_plane_cam, rig.camera_from_belt, method=method)
+        files.append(str(save_figure(heightmap_figure_png(res, truth=truth), out / f"scan_heightmap_{method}.png")))
+        if method == "better":
+            files.append(str(save_figure(cloud_figure_png(res), out / "scan_cloud.png")))
+    files.append(str(out / "scan_frame.png"))
+    from laserkit.images import write_image
+
+    k = int(np.argmax([np.count_nonzero(f > 60) for f in frames[::10]])) * 10
+    write_image(out / "scan_frame.png", frames[k])
+    return files
+
+
 def run(*, quick: bool = False, scans: int | None = None, cache: str | os.PathLike[str] | None = None,
         repeats: int | None = None) -> dict[str, Any]:
     """Accuracy over rendered scans (both methods), speed of a 1000-frame scan, geometry table."""
@@ -181,7 +214,7 @@ def format_markdown(r: dict[str, Any]) -> str:
              "### Accuracy per method (max / RMS over one-to-one matched pieces)", "",
              "| method | pieces | found 1:1 | missed | split | merged | spurious | centre mm | size mm | "
              "orientation deg | height mm |", "|---|---|---|---|---|---|---|---|---|---|---|"]
-    for m in ("better", "paper"):
+    for m in METHOD_ROWS:
         a = acc[m]
         lines.append(f"| {m} | {a['truth']} | {a['matched']} | {a['missed']} | {a['split']} | {a['merged']} | "
                      f"{a['spurious']} | {a['max_center_mm']:.3f} / {a['rms_center_mm']:.3f} | "
@@ -229,7 +262,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--scans", type=int, help="number of rendered scans (default 4)")
     ap.add_argument("--cache", help="folder for rendered scans (default: the temp dir)")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
+    ap.add_argument("--figures", metavar="DIR", help="only write the figures of docs/scan.md into DIR")
     a = ap.parse_args(argv)
+    if a.figures:
+        print("\n".join(figures(a.figures, a.cache)))
+        return 0
     r = run(quick=a.quick, scans=a.scans, cache=a.cache)
     if a.json:
         print(json.dumps(r, default=float))

@@ -64,7 +64,8 @@ def run(args: argparse.Namespace) -> int:
     result = {"plane": d["plane"], "rms_mm": d["rms_mm"], "points": d["points"], "images_used": d["images_used"],
               "output": str(path), "images_rejected": d["images_rejected"], "normal_std_deg": d["normal_std_deg"],
               "distance_std_mm": d["distance_std_mm"], "offset_std_at_centroid_mm": d["offset_std_at_centroid_mm"],
-              "centroid_mm": d["centroid_mm"], "covariance": d["covariance"], "threshold_mm": d["threshold_mm"],
+              "centroid_mm": d["centroid_mm"], "covariance": d["covariance"], "covariance_noise": d["covariance_noise"],
+              "threshold_mm": d["threshold_mm"],
               "per_image": d["per_image"]}
     emit(args, result, _human)
     return 0

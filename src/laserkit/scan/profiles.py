@@ -15,7 +15,7 @@ Two steps, both vectorised over all columns of a chunk of frames:
   candidate selection.
 * :class:`SheetLUT`: the ray-plane triangulation of every pixel of the band, done once per
   (camera, sheet, camera_from_belt) and stored per integer row; a subpixel row is interpolated
-  linearly between its two neighbouring rows (the error of that, about 1e-5 mm, is far below the
+  linearly between its two neighbouring rows (the error of that, under 0.001 mm, is far below the
   stripe noise: ``tests/scan/test_profiles.py``). Undistorting 640k stripe points with Newton's
   method would otherwise cost more than the rest of the scan.
 """
