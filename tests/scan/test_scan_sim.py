@@ -99,3 +99,12 @@ def test_scan_pieces_errors(scanned):
         scan_pieces(frames, [0, 1, 2], *args, method="magic")
     with pytest.raises(EstimationError, match="no laser line"):
         scan_pieces(frames, [0, 1, 2], *args)
+    from laserkit.scan.pipeline import ScanSetup
+
+    other = ScanSetup(man.camera, man.sheet, man.camera_from_belt.inverse().renamed(dst="cam", src="belt"),
+                      z_range_mm=None)
+    with pytest.raises(InputError, match="ScanSetup was built for another"):
+        scan_pieces(frames, [0, 1, 2], *args, setup=other)
+    # An iterator of frames is taken like an array (here: still no line in them).
+    with pytest.raises(EstimationError, match="no laser line found in any of the 3 frames"):
+        scan_pieces(iter(list(frames)), [0, 1, 2], *args)

@@ -1,5 +1,6 @@
 """Ray-plane triangulation and laser-sheet calibration: geometry, rendered boards, real data."""
 
+import functools
 import glob
 
 import numpy as np
@@ -52,6 +53,7 @@ def test_triangulate_pixels_marks_rays_that_miss():
 
 
 # ---------------------------------------------------------------------------------- rendered boards
+@functools.cache
 def render_board_images():
     """The mono camera's images of a 9x6 board in four poses, crossed by the laser sheet."""
     cam = mono_camera("cam")

@@ -111,10 +111,8 @@ class ScanSetup:
 
 
 def _stack(frames: ArrayLike | Iterable[ArrayLike], camera: CameraModel) -> NDArray:
-    if isinstance(frames, np.ndarray):
-        a = frames
-    else:
-        a = np.stack([np.asarray(f) for f in frames]) if not isinstance(frames, np.ndarray) else frames
+    """Frames as one (F, H, W) array (a sequence or iterator of (H, W) frames is stacked)."""
+    a = frames if isinstance(frames, np.ndarray) else np.stack([np.asarray(f) for f in frames])
     if a.ndim == 2:
         a = a[None]
     if a.ndim != 3:
@@ -123,6 +121,14 @@ def _stack(frames: ArrayLike | Iterable[ArrayLike], camera: CameraModel) -> NDAr
         raise InputError(f"frames: expected frames of {camera.width}x{camera.height} px (the camera), got "
                          f"{a.shape[2]}x{a.shape[1]}")
     return a
+
+
+def _check_setup(setup: ScanSetup, camera: CameraModel, sheet: Plane, camera_from_belt: Pose) -> None:
+    same = (setup.camera == camera and np.allclose(setup.sheet.normal, sheet.normal)
+            and np.isclose(setup.sheet.distance_mm, sheet.distance_mm)
+            and np.allclose(setup.camera_from_belt.matrix, camera_from_belt.matrix))
+    if not same:
+        raise InputError("setup: the ScanSetup was built for another camera, sheet or camera_from_belt")
 
 
 def scan_pieces(
@@ -204,6 +210,8 @@ def scan_pieces(
     t0 = time.process_time()
     if setup is None:
         setup = ScanSetup(camera, sheet, camera_from_belt, z_range_mm=z_range_mm)
+    else:
+        _check_setup(setup, camera, sheet, camera_from_belt)
     timings["setup"] = time.process_time() - t0
     t0 = time.process_time()
     prof = extract_profiles(a, rows=setup.rows, method=profile_method)
