@@ -109,6 +109,38 @@ def _accuracy(rig: ConveyorRig, seeds: Sequence[int], n_pieces: int, touching: i
     return out
 
 
+#: Variants of the better chain for the ablation table: (label, scan_pieces keyword arguments).
+ABLATION = (
+    ("default (fast profiles, partial-point cut 0.75)", {}),
+    ("no partial-point cut", {"min_relative_peak": 0.0}),
+    ("partial-point cut 0.5", {"min_relative_peak": 0.5}),
+    ("partial-point cut 0.9", {"min_relative_peak": 0.9}),
+    ("general stripe extractor (laser.stripes)", {"profile_method": "stripes"}),
+)
+
+
+def _ablation(rig: ConveyorRig, seeds: Sequence[int], n_pieces: int, touching: int, cache: Path
+              ) -> list[dict[str, Any]]:
+    setup = ScanSetup(rig.camera, rig.sheet_plane_cam, rig.camera_from_belt)
+    scans = [render_cached(seed, n_pieces, touching, cache, rig) for seed in seeds]
+    out = []
+    for label, kw in ABLATION:
+        errs, lost = [], 0
+        for frames, travel, truth in scans:
+            res = scan_pieces(frames, travel, rig.camera, rig.sheet_plane_cam, rig.camera_from_belt, setup=setup,
+                              **kw)
+            c = compare_pieces(list(res.pieces), truth)
+            errs += c["errors"]
+            lost += c["missed"] + c["split"] + c["merged"]
+        row: dict[str, Any] = {"variant": label, "not_one_to_one": lost}
+        for key in ("center_mm", "size_mm", "orientation_deg", "height_mm"):
+            v = np.array([e[key] for e in errs])
+            row[f"max_{key}"] = float(v.max()) if v.size else float("nan")
+            row[f"rms_{key}"] = float(np.sqrt(np.mean(v**2))) if v.size else float("nan")
+        out.append(row)
+    return out
+
+
 def _speed(rig: ConveyorRig, cache: Path, repeats: int, n_frames: int) -> dict[str, Any]:
     import cv2
 
@@ -195,12 +227,13 @@ def run(*, quick: bool = False, scans: int | None = None, cache: str | os.PathLi
     c = Path(cache) if cache else Path(tempfile.gettempdir()) / "laserkit-bench-scan"
     n = scans if scans is not None else (1 if quick else 4)
     acc = _accuracy(rig, list(range(n)), 6, 2, c)
+    abl = _ablation(rig, list(range(n)), 6, 2, c)
     spd = _speed(rig, c, repeats or (3 if quick else 7), 200 if quick else 1000)
     return {
         "rig": {"camera": f"{rig.camera.width}x{rig.camera.height}", "working_distance_mm": rig.working_distance_mm,
                 "triangulation_deg": rig.triangulation_deg, "footprint_mm": rig.footprint_mm(),
                 "step_mm": default_step_mm(rig)},
-        "accuracy": acc, "speed": spd, "geometry": _geometry(),
+        "accuracy": acc, "ablation": abl, "speed": spd, "geometry": _geometry(),
         "machine": {"python": platform.python_version(), "machine": platform.machine(), "cpus": os.cpu_count(),
                     "numpy": np.__version__},
     }
@@ -229,6 +262,12 @@ def format_markdown(r: dict[str, Any]) -> str:
                      f"{p['max_center_mm']:.3f} | {b['max_size_mm']:.3f} \\| {p['max_size_mm']:.3f} | "
                      f"{b['max_orientation_deg']:.3f} \\| {p['max_orientation_deg']:.3f} | "
                      f"{len(b['errors'])} ({len(p['errors'])}) |")
+    lines += ["", "### Better chain variants (all scans; max / RMS)", "",
+              "| variant | not 1:1 | centre mm | size mm | orientation deg | height mm |", "|---|---|---|---|---|---|"]
+    for a in r.get("ablation", []):
+        cells = [f"{a['max_' + k]:.3f} / {a['rms_' + k]:.3f}" for k in ("center_mm", "size_mm", "orientation_deg",
+                                                                          "height_mm")]
+        lines.append(f"| {a['variant']} | {a['not_one_to_one']} | " + " | ".join(cells) + " |")
     st = spd["stages_s"]
     lines += ["", f"### Speed ({spd['frames']} frames of {spd['frame'][1]}x{spd['frame'][0]}, CPU time, one core)",
               "", "| what | s | ms/frame |", "|---|---|---|",

@@ -64,7 +64,7 @@ def run_demo(out_dir: Path, seed: int = 0) -> DemoResult:
 
     out = Path(out_dir)
     rig = ConveyorRig.design(120.0, camera=mono_camera("profiler").scaled(0.5))
-    pieces = random_pieces(seed, 4, touching=1, y_range_mm=(-150.0, -20.0))
+    pieces = random_pieces(seed, 4, touching=1, x_range_mm=(-75.0, 75.0), y_range_mm=(-125.0, -15.0))
     truth = simulate_scan(out / "scan", pieces, rig=rig, step_mm=0.6, seed=seed)["pieces"]
     summary: dict[str, Any] = {"frames": 0}
     files = []
