@@ -109,6 +109,14 @@ def test_occluded_side_is_flagged_and_still_measured():
     assert found[0].occluded_fraction > 0.1
 
 
+def test_piece_cut_by_the_scan_edge_is_flagged():
+    # A piece half outside the scanned area (the map's bottom edge at y = -100).
+    cut = PieceSpec((0, -100), 0.2, 50, 30, 10, 0, "cut")
+    found, _ = find_pieces(raster([cut, SEPARATE[2]]))
+    assert sorted(p.at_border for p in found) == [False, True]
+    assert not any(p.at_border for p in find_pieces(raster(SEPARATE))[0])
+
+
 def test_paper_chain_is_coarser_but_finds_separate_pieces():
     hm = raster(SEPARATE)
     found, _ = find_pieces(hm, "paper")

@@ -90,6 +90,10 @@ def test_lut_matches_exact_triangulation(rig):
     assert np.nanmax(np.abs(got[..., 1])) < 1e-9
     outside = lut.points(np.full((1, rig.camera.width), float(rows[1] + 5)))
     assert np.isnan(outside).all()
+    lo0, hi0 = lut.x_range_mm(0.0)
+    lo40, hi40 = lut.x_range_mm(40.0)
+    assert lo0 < -80 and hi0 > 80 and lo0 < lo40 < hi40 < hi0   # the view narrows toward the camera
+    assert np.isnan(lut.x_range_mm(500.0)[0])
     sp = lut.column_spacing_mm(0.0)
     assert 0.25 < np.nanmin(sp) and np.nanmax(sp) < 0.31
 

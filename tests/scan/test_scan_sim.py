@@ -36,6 +36,7 @@ def test_pieces_match_the_truth(scanned):
         assert abs(p.length_mm - t["length_mm"]) < 0.8 and abs(p.width_mm - t["width_mm"]) < 0.8, t["name"]
         assert abs((p.orientation_deg - t["orientation_deg"] + 90) % 180 - 90) < 0.6, t["name"]
         assert abs(p.height_mm - t["height_mm"]) < 0.1 and p.center_mm[2] == pytest.approx(p.height_mm / 2)
+        assert not p.at_border
     hm = res.heightmap
     assert hm.cell_mm == pytest.approx(0.6, abs=0.01)
     assert np.isnan(hm.z_mm[~hm.valid]).all() and hm.holes().any()   # occlusion shadows stay holes
@@ -43,6 +44,21 @@ def test_pieces_match_the_truth(scanned):
     d = res.to_dict()
     assert {"pieces", "frames", "points", "skipped_frames"} <= set(d)
     json.dumps(d)
+
+
+def test_pieces_beyond_the_side_of_the_view_are_flagged(scanned):
+    from laserkit.scan.pieces import Piece
+    from laserkit.scan.pipeline import ScanSetup, _check_side
+
+    folder, _, _, _ = scanned
+    man = load_manifest(folder)
+    lut = ScanSetup(man.camera, man.sheet, man.camera_from_belt).lut
+    lo, hi = lut.x_range_mm(30.0)
+    inside = Piece(np.array([0.0, 0, 15]), 0.0, 40, 20, 30, 800, 24000, np.array([[-20, -10], [20, -10], [20, 10],
+                                                                                  [-20, 10.0]]))
+    assert not _check_side(inside, lut).at_border
+    out = Piece(np.array([hi, 0, 15]), 0.0, 40, 20, 30, 800, 24000, inside.corners_mm + [hi, 0])
+    assert _check_side(out, lut).at_border
 
 
 def test_paper_chain_merges_the_touching_pair(scanned):

@@ -1,7 +1,8 @@
 """``laserkit scan DIR``: pieces on the belt from a scan folder (``scan.yaml`` + frames).
 
 JSON (``--json``): ``{"pieces": [{"center_mm", "orientation_deg", "length_mm", "width_mm",
-"height_mm", "area_mm2", "volume_mm3", "corners_mm", "occluded_fraction", "label"}], "frames": n,
+"height_mm", "area_mm2", "volume_mm3", "corners_mm", "occluded_fraction", "label", "at_border"}],
+"frames": n,
 "points": m, "skipped_frames": [{"frame", "reason"}], "method", "heightmap": {...}, "timings_s",
 "ply", "figure", "cloud_figure"}``. Exit codes: 2 bad input (manifest key, frame size, sheet
 outside the view), 3 no laser line / no frame readable.
@@ -83,6 +84,9 @@ def _human(r: dict[str, Any]) -> str:
         c = p["center_mm"]
         lines.append(f"  {i:>2} {c[0]:8.2f} {c[1]:8.2f} {c[2]:6.2f} {p['orientation_deg']:9.2f} "
                      f"{p['length_mm']:7.2f} {p['width_mm']:7.2f} {p['height_mm']:6.2f}")
+    for i, p in enumerate(r["pieces"]):
+        if p.get("at_border"):
+            lines.append(f"  piece {i} reaches the edge of the scanned area: not seen whole")
     for s in r["skipped_frames"]:
         lines.append(f"  skipped {s['frame']}: {s['reason']}")
     for key in ("ply", "figure", "cloud_figure"):

@@ -87,6 +87,9 @@ class Piece:
         Share of the outline that borders cells without data (occlusion): above ~0.3 a side was
         hidden and its position is less certain.
     method : str
+    at_border : bool
+        The piece reaches the edge of the scanned area (the first or last frame, or the side of
+        the field of view): it was not seen whole and its measures are not to be trusted.
     """
 
     center_mm: NDArray[np.float64]
@@ -100,6 +103,7 @@ class Piece:
     label: int = 0
     occluded_fraction: float = 0.0
     method: str = "better"
+    at_border: bool = False
 
     def __post_init__(self) -> None:
         c = np.asarray(self.center_mm, np.float64).reshape(-1)
@@ -128,7 +132,7 @@ class Piece:
                 "length_mm": self.length_mm, "width_mm": self.width_mm, "height_mm": self.height_mm,
                 "area_mm2": self.area_mm2, "volume_mm3": self.volume_mm3,
                 "corners_mm": [[float(a), float(b)] for a, b in self.corners_mm],
-                "occluded_fraction": self.occluded_fraction, "label": self.label}
+                "occluded_fraction": self.occluded_fraction, "label": self.label, "at_border": self.at_border}
 
 
 # ---------------------------------------------------------------------------------- segmentation
@@ -457,6 +461,24 @@ def paper_pieces(hm: HeightMap, *, min_height_mm: float = 2.0, min_area_mm2: flo
 
 
 # ---------------------------------------------------------------------------------- entry points
+def _border_labels(hm: HeightMap, labels: NDArray[np.int32], margin: int = 2) -> set[int]:
+    """Labels within ``margin`` cells of the map's edge: pieces cut by the first or last frame (or
+    by the side of the field of view at belt level; the pipeline also checks the side at each
+    piece's own height)."""
+    ny, nx = hm.shape
+    edge = np.zeros(hm.shape, bool)
+    edge[:margin], edge[-margin:], edge[:, :margin], edge[:, -margin:] = True, True, True, True
+    return {int(v) for v in np.unique(labels[edge]) if v > 0}
+
+
+def _mark_border(hm: HeightMap, labels: NDArray[np.int32], pieces: list[Piece]) -> list[Piece]:
+    from dataclasses import replace
+
+    border = _border_labels(hm, labels)
+    return [replace(p, at_border=True) if p.label in border else p for p in pieces]
+
+
+
 def measure_pieces(hm: HeightMap, labels: NDArray[np.int32], method: str = "better") -> list[Piece]:
     """Measure every labelled piece with the given chain (``"better"`` or ``"paper"``)."""
     if method not in METHODS:
@@ -465,14 +487,14 @@ def measure_pieces(hm: HeightMap, labels: NDArray[np.int32], method: str = "bett
         raise InputError(f"labels: expected shape {hm.shape}, got {np.shape(labels)}")
     n = int(labels.max()) if labels.size else 0
     if method == "paper":
-        return paper_pieces(hm, labels=labels)[0]
+        return _mark_border(hm, labels, paper_pieces(hm, labels=labels)[0])
     heights = {k: _piece_height(hm, labels == k) for k in range(1, n + 1)}
     out = []
     for k in range(1, n + 1):
         p = _measure_better(hm, labels, k, heights)
         if p is not None:
             out.append(p)
-    return out
+    return _mark_border(hm, labels, out)
 
 
 def find_pieces(hm: HeightMap, method: str = "better", *, min_height_mm: float = 2.0, min_area_mm2: float = 60.0,
@@ -490,6 +512,7 @@ def find_pieces(hm: HeightMap, method: str = "better", *, min_height_mm: float =
         raise InputError(f"method: expected one of {list(METHODS)}, got {method!r}")
     if method == "paper":
         pieces, labels = paper_pieces(hm, min_height_mm=min_height_mm, min_area_mm2=min_area_mm2)
+        pieces = _mark_border(hm, labels, pieces)
     else:
         labels, _ = segment_pieces(hm, min_height_mm=min_height_mm, min_area_mm2=min_area_mm2, jump_mm=jump_mm)
         pieces = measure_pieces(hm, labels, "better")

@@ -131,6 +131,19 @@ def _check_setup(setup: ScanSetup, camera: CameraModel, sheet: Plane, camera_fro
         raise InputError("setup: the ScanSetup was built for another camera, sheet or camera_from_belt")
 
 
+def _check_side(p: Piece, lut: SheetLUT, margin_mm: float = 1.0) -> Piece:
+    """Mark a piece whose top reaches the side of the field of view at its height."""
+    if p.at_border:
+        return p
+    lo, hi = lut.x_range_mm(p.height_mm)
+    xs = p.corners_mm[:, 0]
+    if not (np.isfinite(lo) and np.isfinite(hi)) or xs.min() < lo + margin_mm or xs.max() > hi - margin_mm:
+        from dataclasses import replace
+
+        return replace(p, at_border=True)
+    return p
+
+
 def scan_pieces(
     frames: ArrayLike | Sequence[ArrayLike],
     travel_mm: ArrayLike,
@@ -237,6 +250,7 @@ def scan_pieces(
     timings["heightmap"] = time.process_time() - t0
     t0 = time.process_time()
     pieces, labels = find_pieces(hm, method, min_height_mm=min_height_mm, min_area_mm2=min_area_mm2)
+    pieces = [_check_side(p, setup.lut) for p in pieces]
     timings["pieces"] = time.process_time() - t0
     timings["total"] = time.process_time() - t_all
     return ScanResult(tuple(pieces), cloud, hm, labels, tuple(skipped), int(a.shape[0]), method, timings)

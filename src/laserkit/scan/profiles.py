@@ -315,6 +315,23 @@ class SheetLUT:
         out[~ok] = np.nan
         return out
 
+    def x_range_mm(self, z_mm: float) -> tuple[float, float]:
+        """Belt x of the first and last image columns' sheet points at belt height ``z_mm`` (the
+        field of view across the belt at that height), mm; NaN where that height is outside the
+        band."""
+        out = []
+        for u in (0, self.camera.width - 1):
+            col = self.lut[:, u, 2]
+            s = np.flatnonzero(np.isfinite(col[:-1]) & np.isfinite(col[1:])
+                               & (np.sign(col[:-1] - z_mm) != np.sign(col[1:] - z_mm)))
+            if s.size == 0:
+                out.append(np.nan)
+                continue
+            k = s[0]
+            t = (z_mm - col[k]) / (col[k + 1] - col[k])
+            out.append(float(self.lut[k, u, 0] * (1 - t) + self.lut[k + 1, u, 0] * t))
+        return min(out), max(out)
+
     def column_spacing_mm(self, z_mm: float = 0.0) -> NDArray[np.float64]:
         """Distance between the points of neighbouring columns on the sheet at belt height
         ``z_mm`` (the sampling across the belt), shape (W - 1,), mm; NaN where the sheet's line
