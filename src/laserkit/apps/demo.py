@@ -18,6 +18,7 @@ __all__ = ["DemoResult", "DEMO_PARTS", "run_demo"]
 DEMO_PARTS: tuple[tuple[str, str], ...] = (
     ("renderer", "laserkit.sim.demo"),
     ("inspect", "laserkit.apps.inspect"),
+    ("pickcell-scan", "laserkit.apps.scan_demo"),
 )
 
 

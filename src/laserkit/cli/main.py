@@ -38,6 +38,7 @@ _COMMAND_MODULES = (
     "laserkit.cli.cmd_rig",
     "laserkit.cli.cmd_wall",
     "laserkit.cli.cmd_bench",
+    "laserkit.cli.cmd_scan",
 )
 
 
