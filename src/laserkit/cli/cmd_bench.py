@@ -11,6 +11,7 @@ from laserkit.cli._common import add_json_flag, emit, progress_callback
 # name -> module in laserkit.bench (each has run(quick=..., progress=...) and markdown(result)).
 BENCHES = {
     "markers": "laserkit.bench.markers",
+    "scan": "laserkit.bench.scan",
     "stripes": "laserkit.bench.stripes",
     "speed": "laserkit.bench.speed",
 }
