@@ -387,7 +387,7 @@ class PickCell:
             State.DESCEND: self._do_descend, State.GRIP: self._do_grip, State.RETREAT: self._do_retreat,
             State.LIFT: self._do_lift, State.VERIFY: self._do_verify, State.TO_PLACE: self._do_to_place,
             State.RELEASE: self._do_release, State.RETURN: self._do_return, State.FAULT: self._do_fault,
-            State.PARK: self._do_park,
+            State.PARK: self._do_park, State.DRAIN: self._do_drain,
         }  # fmt: skip
         self._actions: dict[str, Callable[[], None]] = {
             "none": lambda: None,
@@ -401,6 +401,7 @@ class PickCell:
             "reject_dropped": self._act_reject_current,
             "reject_device": self._act_reject_current,
             "reject_all_device": self._act_reject_all,
+            "reject_stopped": self._act_reject_stopped,
             "count_replan": self._act_count_replan,
             "count_grip_miss": self._act_count_grip_miss,
             "mark_placed": self._act_mark_placed,
@@ -424,6 +425,8 @@ class PickCell:
         """
         self._t_start = self._t_last_intake = self.clock.now()
         self._link_retries0 = self.link.stats.retries
+        self.log.write("start", pick_window_mm=self.config.layout.pick_window_mm,
+                       grasp_range_mm=self.gripper.config.grasp_range_mm, belt_speed_mm_s=self.config.belt_speed_mm_s)
         self.link.ping()
         status, _, why = self._robot("GOTO HOME", lambda: self.link.home(self.config.layout.place_speed_mm_s))
         if status != "done":
@@ -431,8 +434,6 @@ class PickCell:
         self.gripper.start()
         self.gripper.open(None)
         self.tracker.sample()
-        self.log.write("start", layout_window_mm=self.config.layout.pick_window_mm,
-                       grasp_range_mm=self.gripper.config.grasp_range_mm)  # fmt: skip
         self._started = True
 
     def run(self, max_pieces: int | None = None) -> CellReport:
@@ -917,6 +918,15 @@ class PickCell:
             return Event.ABORT
         return Event.RECOVERED
 
+    def _do_drain(self) -> Event:
+        """After an abort: keep polling the sensor so that every piece still reported gets its rejection."""
+        if self._finished():
+            return Event.FINISHED
+        if self._do_scan() is Event.SCAN_NEW:
+            return Event.SCAN_NEW
+        self.clock.sleep(self.config.poll_period_s)
+        return Event.TICK
+
     def _do_park(self) -> Event:
         return self._move_event("GOTO HOME", lambda: self.link.home(self.config.layout.place_speed_mm_s),
                                 unreachable_ok=False)  # fmt: skip
@@ -941,6 +951,12 @@ class PickCell:
         if self.current is not None and self.current.status == "active":
             self._settle(self.current, "rejected", f"device failure: {why}")
         self._reject_everything(f"device failure, cell stopped: {why}")
+
+    def _act_reject_stopped(self) -> None:
+        why = self._abort_reason or self._fault or "device failure"
+        for item in self._intake:
+            self._settle(self._new_piece(item), "rejected", f"device failure, cell stopped: {why}")
+        self._intake.clear()
 
     def _act_count_replan(self) -> None:
         if self.current is not None:

@@ -52,6 +52,7 @@ class State(enum.Enum):
     RETURN = "move back to the ready pose"
     FAULT = "recover the devices"
     PARK = "move home"
+    DRAIN = "devices failed: reject what still comes"
     STOPPED = "stopped"
 
 
@@ -111,6 +112,7 @@ ACTIONS: dict[str, str] = {
     "reject_dropped": "reject: slipped out of the gripper during the lift",
     "reject_device": "reject the current piece: device failure",
     "reject_all_device": "reject every queued piece: device failure, cell stopped",
+    "reject_stopped": "reject newly reported pieces: the cell has stopped",
     "count_replan": "count a retry of the current piece (late)",
     "count_grip_miss": "count a failed grasp of the current piece",
     "mark_placed": "the current piece is placed",
@@ -160,9 +162,12 @@ TRANSITIONS: dict[tuple[State, Event], Transition] = {
     (_S.RETURN, _E.MOVE_DONE): _T(_S.SCAN),
     (_S.RETURN, _E.DEVICE_FAULT): _T(_S.FAULT),
     (_S.FAULT, _E.RECOVERED): _T(_S.SCAN, "reject_device"),
-    (_S.FAULT, _E.ABORT): _T(_S.STOPPED, "reject_all_device"),
+    (_S.FAULT, _E.ABORT): _T(_S.DRAIN, "reject_all_device"),
     (_S.PARK, _E.MOVE_DONE): _T(_S.STOPPED),
     (_S.PARK, _E.DEVICE_FAULT): _T(_S.STOPPED),
+    (_S.DRAIN, _E.SCAN_NEW): _T(_S.DRAIN, "reject_stopped"),
+    (_S.DRAIN, _E.TICK): _T(_S.DRAIN),
+    (_S.DRAIN, _E.FINISHED): _T(_S.STOPPED),
 }
 """The real transitions; every other pair is :data:`IGNORE` (see :func:`transition_table`)."""
 
@@ -183,6 +188,7 @@ ACTIVITY_EVENTS: dict[State, frozenset[Event]] = {
     _S.RETURN: frozenset({_E.MOVE_DONE, _E.DEVICE_FAULT}),
     _S.FAULT: frozenset({_E.RECOVERED, _E.ABORT}),
     _S.PARK: frozenset({_E.MOVE_DONE, _E.DEVICE_FAULT}),
+    _S.DRAIN: frozenset({_E.SCAN_NEW, _E.TICK, _E.FINISHED}),
     _S.STOPPED: frozenset(),
 }
 """The events each state's activity can return."""

@@ -27,7 +27,7 @@ import math
 import random
 import threading
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -320,6 +320,7 @@ class SimWorld:
                 dist = math.hypot(along, across)
                 if best is None or dist < best[0]:
                     best = (dist, pid)
+                    rec["offset_mm"] = [along, across]
         if best is None:
             rec["result"] = "nothing between the jaws"
             self.events.append(rec)
@@ -528,7 +529,8 @@ def truth_check(report: CellReport, world: SimWorld, executed: Sequence[Executed
 
     ``lost``: true pieces without an outcome in the cell's books (or outcome-less pieces there);
     ``placed_twice``: pieces put in the bin (or marked placed) more than once; ``wrong_piece``:
-    placements where the cell's piece is not the one that landed in the bin;
+    pieces the cell marked placed that are not in the bin; ``in_bin_not_placed``: pieces in the
+    bin that the cell rejected (a release it could not confirm, e.g. a servo failing mid-release);
     ``moves_executed_twice``: motions the controller executed more than once (same session and
     sequence number); ``done_without_execution``: motions the cell saw done that the controller
     never executed; ``feasible`` / ``feasible_placed``: graspable, reachable, measured pieces and
@@ -540,10 +542,10 @@ def truth_check(report: CellReport, world: SimWorld, executed: Sequence[Executed
         by_ref.setdefault(o.ref, []).append(o)
     truth_ids = sorted(world.pieces)
     lost = [pid for pid in truth_ids if f"sim-{pid}" not in by_ref] + list(report.unresolved)
-    placed = sorted((o for o in report.outcomes if o.outcome == "placed"), key=lambda o: o.t_done_s)
-    placed_refs = [o.ref for o in placed]
+    placed_refs = [o.ref for o in report.outcomes if o.outcome == "placed"]
     bin_refs = [f"sim-{pid}" for pid in world.bin]
-    wrong = sum(a != b for a, b in zip(placed_refs, bin_refs, strict=False)) + abs(len(placed_refs) - len(bin_refs))
+    wrong = len(set(placed_refs) - set(bin_refs))
+    unconfirmed = sorted(set(bin_refs) - set(placed_refs))
     twice = (len(bin_refs) - len(set(bin_refs))) + (len(placed_refs) - len(set(placed_refs)))
     keys = [(m.session, m.seq) for m in executed]
     done = {(m["session"], m["seq"]) for m in report.moves}
@@ -563,6 +565,7 @@ def truth_check(report: CellReport, world: SimWorld, executed: Sequence[Executed
         "moves_executed_twice": len(keys) - len(set(keys)),
         "in_bin": len(world.bin),
         "wrong_piece": wrong,
+        "in_bin_not_placed": len(unconfirmed),
         "on_floor": len(world.floor),
         "done_without_execution": len(done - set(keys)),
         "executed_without_done": len(set(keys) - done),
@@ -578,8 +581,12 @@ def run_simulation(
     *,
     log_path: str | Path | None = None,
     timeline_path: str | Path | None = None,
+    inject: Callable[[SimWorld], None] | None = None,
 ) -> SimResult:
     """Run the cell in simulation and check it against the ground truth.
+
+    ``inject(world)`` is called once everything is wired, before the cell starts (tests use it to
+    script faults: ``world.emu`` is the gripper's emulated bus, ``world.ctrl`` the controller).
 
     Returns
     -------
@@ -607,6 +614,8 @@ def run_simulation(
         emu = _WorldDynamixelBus(world, {j.servo_id: "AX-12A" for j in gcfg.jaws}, clock=ctrl.now)
         world.emu = emu
         with emu, EventLog(log_path, clock.now) as log:
+            if inject is not None:
+                inject(world)
             with AbbLink(ctrl.port, timing=sim_link_timing(ts)) as link, DynamixelBus(emu.port, 1_000_000) as bus:
                 gripper = AxGripper(bus, gcfg, clock=clock.now, sleep=clock.sleep)
                 sensor = ModelledProfiler(pieces, config.profiler, seed=config.seed)
