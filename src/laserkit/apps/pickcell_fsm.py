@@ -52,7 +52,7 @@ class State(enum.Enum):
     RETURN = "move back to the ready pose"
     FAULT = "recover the devices"
     PARK = "move home"
-    DRAIN = "devices failed: reject what still comes"
+    DRAIN = "devices failed, reject what still comes"
     STOPPED = "stopped"
 
 

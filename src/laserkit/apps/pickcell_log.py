@@ -201,13 +201,13 @@ def plot_timeline(records: Sequence[dict[str, Any]] | Iterable[dict[str, Any]], 
     ax.invert_yaxis()
     ax.set_xlabel("cell time (s)")
     ax.set_ylabel("piece (x: rejected)")
-    ax.set_title(title, loc="left", fontsize=9)
+    ax.set_title(title, loc="left", fontsize=9, pad=18)
     handles = [Patch(color=c, label=k) for k, c in PHASE_COLORS.items()]
     for k in sorted(used_faults):
         m, c = FAULT_MARKERS.get(k, ("*", "#000000"))
         handles.append(Line2D([], [], marker=m, color=c, linestyle="none", label=k))
-    ax.legend(handles=handles, loc="lower right", bbox_to_anchor=(1.0, 1.0), fontsize=7, ncol=min(len(handles), 8),
-              frameon=False, borderaxespad=0.2)
+    ax.legend(handles=handles, loc="lower left", bbox_to_anchor=(0.0, 1.0), fontsize=7, ncol=min(len(handles), 12),
+              frameon=False, borderaxespad=0.2, handlelength=1.5, columnspacing=1.2)
     ax.set_xlim(left=min([r["t0_s"] for r in phases] + [0.0]), right=t_max * 1.25)
     ax.grid(axis="x", alpha=0.3)
     fig.tight_layout()

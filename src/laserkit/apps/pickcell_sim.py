@@ -84,8 +84,10 @@ def parse_faults(spec: str, seed: int = 0) -> tuple[FaultConfig, float]:
 
 
 def sim_link_timing(time_scale: float) -> LinkTiming:
-    """The link timing used against the time-scaled emulator (ack timeout 50 ms wall, 6 retries)."""
-    return LinkTiming(eta_scale=time_scale, ack_timeout_s=0.05, max_retries=6, done_margin_s=0.02)
+    """The link timing used against the time-scaled emulator: ack timeout 50 ms wall, 6 retries,
+    and ``max_move_s`` 3 robot seconds (the cell's longest motion is about 1 s; the default 20 s
+    would hold the cell that long after a lost ACK before it resumes)."""
+    return LinkTiming(eta_scale=time_scale, ack_timeout_s=0.05, max_retries=6, done_margin_s=0.02, max_move_s=3.0)
 
 
 def sim_gripper_config(time_scale: float) -> GripperConfig:
