@@ -92,9 +92,9 @@ def sim_link_timing(time_scale: float) -> LinkTiming:
 
 def sim_gripper_config(time_scale: float) -> GripperConfig:
     """The gripper configuration in simulation: the default, with the timeout margin raised to at
-    least 0.25 s of *wall* time (at a time scale of 0.05 the default 0.5 cell seconds would be
+    least 0.5 s of *wall* time (at a time scale of 0.05 the default 0.5 cell seconds would be
     25 ms of wall time, less than a scheduling hiccup of the shared machine)."""
-    return GripperConfig(timeout_margin_s=max(0.5, 0.25 / float(time_scale)))
+    return GripperConfig(timeout_margin_s=max(0.5, 0.5 / float(time_scale)))
 
 
 @dataclass(frozen=True)
@@ -122,7 +122,7 @@ class SimConfig:
         Share of pieces placed on the far side of the belt, beyond the robot's reach.
     profiler : ProfilerErrorModel
     cell : CellConfig, optional
-        Default: ``CellConfig(belt_speed_mm_s=belt_speed_mm_s)``.
+        Default: ``CellConfig(belt_speed_mm_s=belt_speed_mm_s, idle_timeout_s=600)``.
     gripper : GripperConfig, optional
         Default :func:`sim_gripper_config`.
     capture_across_mm, capture_angle_rad : float
@@ -596,7 +596,10 @@ def run_simulation(
     """
     faults, gripper_fail = parse_faults(config.faults, config.seed)
     ts = float(config.time_scale)
-    cell_cfg = config.cell if config.cell is not None else CellConfig(belt_speed_mm_s=config.belt_speed_mm_s)
+    # the run ends when every piece has its outcome; the idle timeout is only a safety net here
+    # (a long device failure under load must not end the run before the last piece is reported)
+    cell_cfg = config.cell if config.cell is not None else CellConfig(belt_speed_mm_s=config.belt_speed_mm_s,
+                                                                      idle_timeout_s=600.0)
     layout = cell_cfg.layout
     gcfg = config.gripper if config.gripper is not None else sim_gripper_config(ts)
     if config.explicit_pieces is not None:
@@ -618,7 +621,9 @@ def run_simulation(
         with emu, EventLog(log_path, clock.now) as log:
             if inject is not None:
                 inject(world)
-            with AbbLink(ctrl.port, timing=sim_link_timing(ts)) as link, DynamixelBus(emu.port, 1_000_000) as bus:
+            link = AbbLink(ctrl.port, timing=sim_link_timing(ts))
+            # answer timeout 0.2 s: the emulator answers in about 1 ms, but shares 2 loaded cores
+            with link, DynamixelBus(emu.port, 1_000_000, answer_timeout_s=0.2) as bus:
                 gripper = AxGripper(bus, gcfg, clock=clock.now, sleep=clock.sleep)
                 sensor = ModelledProfiler(pieces, config.profiler, seed=config.seed)
                 tracker = ConveyorTracker(conveyor, clock, config.belt_speed_mm_s)
