@@ -17,7 +17,7 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
@@ -305,7 +305,7 @@ class CellLayout:
             math.remainder(alt - current_rz_rad, 2 * math.pi)
         ) else alt
 
-    def pick_pose(self, center_belt: Sequence[float], orientation_rad: float, height_mm: float,
+    def pick_pose(self, center_belt: ArrayLike, orientation_rad: float, height_mm: float,
                   gripper_height_mm: float, current_rz_rad: float = 0.0) -> TargetPose:
         """TCP pose that puts the jaw centre on the piece axis at ``grasp_height_ratio`` of its height.
 
@@ -319,7 +319,8 @@ class CellLayout:
         gripper_height_mm : float
             ``H`` of the gripper for this piece (TCP to jaw centre, mm).
         """
-        c = np.array([center_belt[0], center_belt[1], self.grasp_height_ratio * height_mm], dtype=np.float64)
+        cb = np.asarray(center_belt, dtype=np.float64).reshape(-1)
+        c = np.array([cb[0], cb[1], self.grasp_height_ratio * height_mm], dtype=np.float64)
         p = self.belt_to_base(c)[0]
         rz = self.heading_in_base(orientation_rad, current_rz_rad)
         return TargetPose(float(p[0]), float(p[1]), float(p[2]) + gripper_height_mm, rz)

@@ -566,6 +566,30 @@ class PickCell:
         self.log.write("fault", piece=p.id if p else None, device=device, fault=fault, detail=detail, **extra)
 
     # ------------------------------------------------------------------ device calls
+    def _resume(self, label: str, err: DeviceError) -> tuple[MoveResult | None, DeviceError]:
+        """After a failed motion: ``resume()`` it (reconnecting first if the port failed), up to
+        ``max_resumes`` times. Never re-sends it as a new command. Returns (result or None, last error)."""
+        link = self.link
+        for _ in range(self.config.max_resumes):
+            kind = "timeout" if isinstance(err, DeviceTimeoutError) else (
+                "protocol" if isinstance(err, ProtocolError) else "port")  # fmt: skip
+            self._fault_log("robot", kind, f"{label}: {err}")
+            if link.pending is None:
+                break
+            try:
+                if kind == "port":
+                    self.counters["reconnects"] += 1
+                    self._fault_log("robot", "reconnect", label)
+                    link.reconnect()
+                self.counters["resumes"] += 1
+                self._fault_log("robot", "resume", f"{label}: {link.pending}")
+                return link.resume(), err
+            except AbbCommandError:
+                raise
+            except DeviceError as exc:
+                err = exc
+        return None, err
+
     def _robot(self, label: str, call: Callable[[], MoveResult]) -> tuple[str, MoveResult | None, str]:
         """Run one robot motion; resume it (never re-send it) after timeouts and protocol errors.
 
@@ -574,48 +598,29 @@ class PickCell:
         link = self.link
         r0 = link.stats.retries
         resumed = False
-        p = self.current
+        pid = self.current.id if self.current is not None else None
+        r: MoveResult | None
         try:
             try:
                 r = call()
             except AbbCommandError:
                 raise
             except DeviceError as exc:
-                r = None
-                err: DeviceError = exc
-                for _ in range(self.config.max_resumes):
-                    kind = "timeout" if isinstance(err, DeviceTimeoutError) else (
-                        "protocol" if isinstance(err, ProtocolError) else "port")
-                    self._fault_log("robot", kind, f"{label}: {err}")
-                    if link.pending is None:
-                        break
-                    try:
-                        if kind == "port":
-                            self.counters["reconnects"] += 1
-                            self._fault_log("robot", "reconnect", label)
-                            link.reconnect()
-                        self.counters["resumes"] += 1
-                        self._fault_log("robot", "resume", f"{label}: {link.pending}")
-                        resumed = True
-                        r = link.resume()
-                        break
-                    except AbbCommandError:
-                        raise
-                    except DeviceError as exc2:
-                        err = exc2
+                resumed = True
+                r, err = self._resume(label, exc)
                 if r is None:
-                    self.log.write("command", piece=p.id if p else None, device="robot", command=label, result="failed",
+                    self.log.write("command", piece=pid, device="robot", command=label, result="failed",
                                    retries=link.stats.retries - r0, detail=str(err))  # fmt: skip
                     return "fault", None, f"{label}: {err}"
         except AbbCommandError as exc:
-            self.log.write("command", piece=p.id if p else None, device="robot", command=label,
-                           result=f"ERR {exc.reason}", retries=link.stats.retries - r0)  # fmt: skip
+            self.log.write("command", piece=pid, device="robot", command=label, result=f"ERR {exc.reason}",
+                           retries=link.stats.retries - r0)  # fmt: skip
             if exc.reason == "UNREACHABLE":
                 return "unreachable", None, str(exc)
             return "fault", None, f"{label}: {exc}"
         retries = link.stats.retries - r0
-        self.log.write("command", piece=p.id if p else None, device="robot", command=label, result="DONE",
-                       seq=r.seq, session=link.session, retries=retries, duration_s=r.duration_s, eta_s=r.eta_s,
+        self.log.write("command", piece=pid, device="robot", command=label, result="DONE", seq=r.seq,
+                       session=link.session, retries=retries, duration_s=r.duration_s, eta_s=r.eta_s,
                        elapsed_s=r.elapsed_s, resumed=resumed)  # fmt: skip
         if retries:
             self._fault_log("robot", "retransmissions", f"{label}: {retries}", count=retries)
@@ -623,8 +628,7 @@ class PickCell:
             self._overheads.append(r.elapsed_s / self.clock.time_scale - r.duration_s)
         self.pose = r.position
         self._faults_in_row = 0
-        self.moves.append({"session": link.session, "seq": r.seq, "command": r.command,
-                           "piece": p.id if p else None})  # fmt: skip
+        self.moves.append({"session": link.session, "seq": r.seq, "command": r.command, "piece": pid})
         return "done", r, ""
 
     def _grip_call(self, label: str, call: Callable[[], Any]) -> tuple[bool, Any]:
@@ -766,7 +770,7 @@ class PickCell:
         m = p.measurement  # type: ignore[union-attr]
         c = m.center_at(self.tracker.travel_at(t_close))  # type: ignore[union-attr]
         rz = self.pose.rz_rad if self.pose is not None else 0.0
-        return self.config.layout.pick_pose(c, m.orientation_rad, m.height_mm, self._gripper_height(p), rz)  # type: ignore[union-attr]
+        return self.config.layout.pick_pose(c, m.orientation_rad, m.height_mm, self._gripper_height(p), rz)  # type: ignore
 
     def _do_track(self) -> Event:
         plan = self._plan

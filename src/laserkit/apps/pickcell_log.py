@@ -202,7 +202,7 @@ def plot_timeline(records: Sequence[dict[str, Any]] | Iterable[dict[str, Any]], 
     ax.set_xlabel("cell time (s)")
     ax.set_ylabel("piece (x: rejected)")
     ax.set_title(title, loc="left", fontsize=9, pad=18)
-    handles = [Patch(color=c, label=k) for k, c in PHASE_COLORS.items()]
+    handles: list[Any] = [Patch(color=c, label=k) for k, c in PHASE_COLORS.items()]
     for k in sorted(used_faults):
         m, c = FAULT_MARKERS.get(k, ("*", "#000000"))
         handles.append(Line2D([], [], marker=m, color=c, linestyle="none", label=k))
