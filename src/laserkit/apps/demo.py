@@ -19,6 +19,7 @@ DEMO_PARTS: tuple[tuple[str, str], ...] = (
     ("renderer", "laserkit.sim.demo"),
     ("inspect", "laserkit.apps.inspect"),
     ("pickcell-scan", "laserkit.apps.scan_demo"),
+    ("pickcell", "laserkit.apps.pickcell"),
 )
 
 

@@ -39,6 +39,7 @@ _COMMAND_MODULES = (
     "laserkit.cli.cmd_wall",
     "laserkit.cli.cmd_bench",
     "laserkit.cli.cmd_scan",
+    "laserkit.cli.cmd_cell",
 )
 
 
