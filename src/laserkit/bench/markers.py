@@ -22,7 +22,7 @@ from laserkit.geometry import Plane, Pose
 from laserkit.laser.spots import detect_spots
 from laserkit.markers.bounds import objective_crb, subject_crb
 from laserkit.markers.objective import estimate_objective
-from laserkit.markers.rig import objective_rig, subject_rig
+from laserkit.markers.rig import Beam, BeamRig, objective_rig, subject_rig
 from laserkit.markers.simulate import perturb_rig
 from laserkit.markers.subject import estimate_subject
 from laserkit.markers.wall import normal_from_angles
@@ -45,7 +45,9 @@ PUBLISHED = {
     "objective_theta_z_deg": 1.7,
 }
 # Beams as installed deviate from the design by this (std per axis): direction rad, origin mm.
-INSTALL_ERROR = (np.radians(0.3), 0.5)
+# The published results (2.8 % at 7 m with 100 mm spacing) imply beams parallel to about
+# 0.02 deg; the paper method's errors scale with this figure.
+INSTALL_ERROR = (np.radians(0.02), 0.2)
 # What remains after beam calibration (std per axis), assumed from laserkit rig calibrate.
 CALIBRATION_RESIDUAL = (np.radians(0.002), 0.02)
 # Laser pointer power: the spots stay visible at 7 m (and saturate near the camera).
@@ -68,7 +70,13 @@ def _rigs(seed: int) -> dict[str, Any]:
     true2 = perturb_rig(nominal2, *INSTALL_ERROR, rng)
     cal1 = [perturb_rig(true1, *CALIBRATION_RESIDUAL, rng, declare=True) for _ in range(CAL_DRAWS)]
     cal2 = [perturb_rig(true2, *CALIBRATION_RESIDUAL, rng, declare=True) for _ in range(CAL_DRAWS)]
-    return {"nominal1": nominal1, "nominal2": nominal2, "true1": true1, "true2": true2, "cal1": cal1, "cal2": cal2}
+    # The rigs as installed, declaring the calibration's uncertainty: the bound that includes it.
+    b1 = BeamRig(tuple(Beam(b.name, b.color, b.origin_mm, b.direction, *CALIBRATION_RESIDUAL) for b in true1.beams),
+                 "cam1")
+    b2 = BeamRig(tuple(Beam(b.name, b.color, b.origin_mm, b.direction, *CALIBRATION_RESIDUAL) for b in true2.beams),
+                 "cam2")
+    return {"nominal1": nominal1, "nominal2": nominal2, "true1": true1, "true2": true2, "cal1": cal1, "cal2": cal2,
+            "bound1": b1, "bound2": b2}
 
 
 def _wall(tx_deg: float, ty_deg: float, axis_mm: float) -> Plane:
@@ -91,9 +99,13 @@ def _subject_point(rigs: dict, plane: Plane, seed: int) -> dict[str, Any]:
         except EstimationError as exc:
             row[method].append({"error": str(exc)})
     sig = float(np.mean([s.sigma_px for s in spots])) if spots else 0.05
-    b = subject_crb(cam, rigs["true1"], plane, sig)
-    row["crb"] = {"distance_mm": b.distance_std_mm, "theta_x_deg": float(np.degrees(b.theta_x_std_rad)),
-                  "theta_y_deg": float(np.degrees(b.theta_y_std_rad)), "sigma_px": sig}
+    for key, rig in (("crb_noise", rigs["true1"]), ("crb", rigs["bound1"])):
+        try:
+            b = subject_crb(cam, rig, plane, sig)
+            row[key] = {"distance_mm": b.distance_std_mm, "theta_x_deg": float(np.degrees(b.theta_x_std_rad)),
+                        "theta_y_deg": float(np.degrees(b.theta_y_std_rad)), "sigma_px": sig}
+        except EstimationError as exc:
+            row[key] = {"error": str(exc)}
     return row
 
 
@@ -118,9 +130,12 @@ def _objective_point(rigs: dict, plane: Plane, truth: Pose, seed: int) -> dict[s
         except EstimationError as exc:
             row[name].append({"error": str(exc)})
     sig = float(np.mean([s.sigma_px for s in s1])) if s1 else 0.05
-    for name, c2 in (("crb", None), ("crb_fused", cam2)):
+    for name, c2, r1, r2 in (("crb", None, rigs["bound1"], rigs["bound2"]),
+                             ("crb_fused", cam2, rigs["bound1"], rigs["bound2"]),
+                             ("crb_noise", None, rigs["true1"], rigs["true2"]),
+                             ("crb_fused_noise", cam2, rigs["true1"], rigs["true2"])):
         try:
-            b = objective_crb(cam1, rigs["true1"], rigs["true2"], plane, truth, sig, c2)
+            b = objective_crb(cam1, r1, r2, plane, truth, sig, c2)
             row[name] = {"position_mm": b.position_std_mm.tolist(), "rotation_deg": np.degrees(b.rotation_std_rad)
                          .tolist()}
         except EstimationError as exc:
@@ -196,8 +211,9 @@ def _summary(results: dict[str, list[dict[str, Any]]]) -> list[dict[str, Any]]:
                     e = est[key] - truth(p["x"])
                     errs.append(100.0 * e / truth(p["x"]) if pct else e)
             out[m] = _stats(errs)
-        crb = [p["crb"][key] / (truth(p["x"]) / 100.0) if pct else p["crb"][key] for p in pts]
-        out["crb_rms"] = float(np.sqrt(np.mean(np.square(crb))))
+        for ck in ("crb", "crb_noise"):
+            vals = [p[ck][key] / (truth(p["x"]) / 100.0) if pct else p[ck][key] for p in pts if "error" not in p[ck]]
+            out[ck + "_rms"] = float(np.sqrt(np.mean(np.square(vals)))) if vals else None
         rows.append(out)
 
     subj("subject_distance", "distance_mm", lambda x: float(x), PUBLISHED["subject_distance_pct"], "mm", pct=True)
@@ -217,7 +233,7 @@ def _summary(results: dict[str, list[dict[str, Any]]]) -> list[dict[str, Any]]:
                                "unit": "mm" if kind == "position" else "deg", "published_max": published}
         for m in ("paper", "ml", "fused"):
             out[m] = _stats([None if "error" in est else est[key][comp] for p in pts for est in p[m]])
-        for c in ("crb", "crb_fused"):
+        for c in ("crb", "crb_fused", "crb_noise", "crb_fused_noise"):
             vals = [None if "error" in p[c] else p[c][ckey][comp] for p in pts]
             fin = [v for v in vals if v is not None and np.isfinite(v)]
             out[c + "_rms"] = float(np.sqrt(np.mean(np.square(fin)))) if len(fin) == len(vals) and fin else None
@@ -241,8 +257,8 @@ def _f(v: Any, nd: int = 3) -> str:
 def markdown(result: dict[str, Any]) -> str:
     """The summary as a Markdown table."""
     lines = ["| experiment | quantity | published max | paper max / RMS | ml max / RMS | fused max / RMS | "
-             "CRB RMS (alone / fused) | published / ml max |",
-             "|---|---|---|---|---|---|---|---|"]
+             "bound RMS, alone / fused | noise-only CRB RMS, alone / fused | published / best max |",
+             "|---|---|---|---|---|---|---|---|---|"]
     for r in result["summary"]:
         def cell(m: str, r: dict[str, Any] = r) -> str:
             s = r.get(m)
@@ -252,11 +268,13 @@ def markdown(result: dict[str, Any]) -> str:
             return f"{_f(s['max'])} / {_f(s['rms'])}{fail}"
 
         crb = f"{_f(r.get('crb_rms'))}" + (f" / {_f(r.get('crb_fused_rms'))}" if "crb_fused_rms" in r else "")
+        crbn = f"{_f(r.get('crb_noise_rms'))}" + (f" / {_f(r.get('crb_fused_noise_rms'))}"
+                                                  if "crb_fused_noise_rms" in r else "")
         best = r.get("fused", r.get("ml"))
         ratio = (r["published_max"] / best["max"] if r["published_max"] and best and best["max"] else None)
         lines.append(f"| {r['experiment']} | {r['quantity']} ({r['unit']}) | {_f(r['published_max'])} | "
                      f"{cell('paper')} | {cell('ml')} | {cell('fused') if 'fused' in r else 'n/a'} | {crb} | "
-                     f"{_f(ratio)} |")
+                     f"{crbn} | {_f(ratio)} |")
     return "\n".join(lines)
 
 
@@ -291,7 +309,7 @@ def plot(result: dict[str, Any], out_dir: str) -> list[str]:
             xs, ys = est_values(pts, m, lambda e, x: abs(e["distance_mm"] - x))
             ax.semilogy(xs, np.maximum(ys, 1e-3), style, alpha=0.7, label=m)
         d = [p["x"] for p in pts]
-        ax.semilogy(d, [p["crb"]["distance_mm"] for p in pts], "k-", label="bound (1 sigma)")
+        ax.semilogy(d, [p["crb"].get("distance_mm", np.nan) for p in pts], "k-", label="bound (1 sigma)")
         ax.semilogy(d, [PUBLISHED["subject_distance_pct"] / 100 * x for x in d], "r--", label="published max (2.8 %)")
         ax.set_xlabel("wall distance (mm)")
         ax.set_ylabel("|distance error| (mm)")
@@ -312,7 +330,7 @@ def plot(result: dict[str, Any], out_dir: str) -> list[str]:
             xs, ys = est_values(pts, m, lambda e, x, key=key: abs(e[key] - x))
             ax.semilogy(xs, np.maximum(ys, 1e-5), style, alpha=0.7, label=m)
         if pts:
-            ax.semilogy([p["x"] for p in pts], [p["crb"][key] for p in pts], "k-", label="bound (1 sigma)")
+            ax.semilogy([p["x"] for p in pts], [p["crb"].get(key, np.nan) for p in pts], "k-", label="bound (1 sigma)")
         ax.axhline(PUBLISHED[pub], color="r", ls="--", label="published max")
         ax.set_title(f"{exp.replace('subject_', '')}: {key}")
         ax.set_xlabel("angle (deg)")
