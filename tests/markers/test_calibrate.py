@@ -44,7 +44,7 @@ def test_calibration_recovers_installed_beams(installed):
     obs = []
     for k, img in enumerate(images):
         det = detect_board(img, board, label=f"v{k}")
-        pose = board_pose(CAM, det)
+        pose = board_pose(det, CAM)
         n = pose.R[:, 2]
         obs.append((f"v{k}", Plane(n, float(n @ pose.t_mm)), detect_spots(img, ("red",)).spots))
     cal = calibrate_beams(CAM, subject_rig(), obs)

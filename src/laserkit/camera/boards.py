@@ -43,6 +43,7 @@ from numpy.typing import ArrayLike, NDArray
 from laserkit.errors import InputError
 
 __all__ = [
+    "board_pose",
     "Chessboard",
     "CharucoBoard",
     "Board",
@@ -638,24 +639,33 @@ def detect_boards(
     return dets, rejected, first[0] if first is not None else (0, 0)
 
 
-def board_pose(camera: Any, detection: Detection) -> Any:
-    """``cam_from_board`` (a Pose, mm) of a detected board seen by a calibrated camera.
 
-    IPPE (exact for planar targets, the two-fold ambiguity resolved by reprojection) refined by
-    Levenberg-Marquardt (``SOLVEPNP_ITERATIVE`` from that start).
+def board_pose(detection: Detection, camera: Any) -> Any:
+    """``cam_from_board`` (a Pose, mm) of a detected board from the calibrated camera
+    (``cv2.solvePnP``, iterative, then Levenberg-Marquardt refinement).
+
+    Raises
+    ------
+    InputError
+        The detection comes from an image of another size than the camera's.
+    EstimationError
+        solvePnP failed, or put the board behind the camera.
     """
     import cv2
 
     from laserkit.errors import EstimationError
     from laserkit.geometry import Pose
 
-    obj = detection.object_points_mm.astype(np.float64)
-    img = detection.corners_px.astype(np.float64)
-    ok, rvec, tvec = cv2.solvePnP(obj, img, camera.K, camera.dist, flags=cv2.SOLVEPNP_IPPE)
+    if tuple(detection.image_size) != (camera.width, camera.height):
+        raise InputError(f"{detection.image}: image is {detection.image_size[0]}x{detection.image_size[1]} px, "
+                         f"the camera {camera.name!r} is {camera.width}x{camera.height}")
+    obj = np.ascontiguousarray(detection.object_points_mm, np.float64)
+    img = np.ascontiguousarray(detection.corners_px, np.float64).reshape(-1, 1, 2)
+    ok, rvec, tvec = cv2.solvePnP(obj, img, camera.K, camera.dist, flags=cv2.SOLVEPNP_ITERATIVE)
     if not ok:
-        raise EstimationError(f"{detection.image}: the board's pose could not be computed")
-    ok, rvec, tvec = cv2.solvePnP(obj, img, camera.K, camera.dist, rvec, tvec, useExtrinsicGuess=True,
-                                  flags=cv2.SOLVEPNP_ITERATIVE)
-    if not ok:
-        raise EstimationError(f"{detection.image}: the board's pose could not be refined")
-    return Pose.from_rotvec(np.ravel(rvec), np.ravel(tvec), "cam", "board")
+        raise EstimationError(f"{detection.image}: solvePnP found no board pose")
+    rvec, tvec = cv2.solvePnPRefineLM(obj, img, camera.K, camera.dist, rvec, tvec)
+    pose = Pose.from_rotvec(np.ravel(rvec), np.ravel(tvec), "cam", "board")
+    if pose.t_mm[2] <= 0:
+        raise EstimationError(f"{detection.image}: solvePnP put the board behind the camera")
+    return pose

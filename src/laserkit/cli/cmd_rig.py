@@ -146,7 +146,7 @@ def run_calibrate(args: argparse.Namespace) -> int:
         except InputError as exc:
             rejected.append({"image": path, "reason": str(exc)})
             continue
-        cam_from_board = board_pose(camera, det)
+        cam_from_board = board_pose(det, camera)
         n = cam_from_board.R[:, 2]
         plane = Plane(n, float(n @ cam_from_board.t_mm))
         spots = detect_spots(img, tuple(sorted(set(nominal.colors)))).spots

@@ -39,7 +39,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from laserkit._fileio import atomic_write_text, dump_yaml, load_yaml_mapping
-from laserkit.camera.boards import Board, Chessboard, Detection, Rejection, detect_board
+from laserkit.camera.boards import Board, Chessboard, Detection, Rejection, board_pose, detect_board
 from laserkit.camera.model import CameraModel
 from laserkit.errors import EstimationError, InputError
 from laserkit.geometry import Plane, PlaneFit, Pose, as_points, fit_plane, fit_plane_ransac, intersect_rays_plane
@@ -101,34 +101,6 @@ def triangulate_pixels(
 
 
 # ---------------------------------------------------------------------------------- boards
-def board_pose(detection: Detection, camera: CameraModel) -> Pose:
-    """``cam_from_board`` of a detected board from the calibrated camera (``cv2.solvePnP``,
-    iterative, then Levenberg-Marquardt refinement), mm.
-
-    Raises
-    ------
-    InputError
-        The detection comes from an image of another size than the camera's.
-    EstimationError
-        solvePnP failed.
-    """
-    import cv2
-
-    if tuple(detection.image_size) != (camera.width, camera.height):
-        raise InputError(f"{detection.image}: image is {detection.image_size[0]}x{detection.image_size[1]} px, "
-                         f"the camera {camera.name!r} is {camera.width}x{camera.height}")
-    obj = np.ascontiguousarray(detection.object_points_mm, np.float64)
-    img = np.ascontiguousarray(detection.corners_px, np.float64).reshape(-1, 1, 2)
-    ok, rvec, tvec = cv2.solvePnP(obj, img, camera.K, camera.dist, flags=cv2.SOLVEPNP_ITERATIVE)
-    if not ok:
-        raise EstimationError(f"{detection.image}: solvePnP found no board pose")
-    rvec, tvec = cv2.solvePnPRefineLM(obj, img, camera.K, camera.dist, rvec, tvec)
-    pose = Pose.from_rotvec(np.ravel(rvec), np.ravel(tvec), "cam", "board")
-    if pose.t_mm[2] <= 0:
-        raise EstimationError(f"{detection.image}: solvePnP put the board behind the camera")
-    return pose
-
-
 def board_plane(cam_from_board: Pose) -> Plane:
     """The board's plane in the camera frame: normal ``R[:, 2]``, offset ``n . t`` (made > 0)."""
     n = cam_from_board.R[:, 2]
