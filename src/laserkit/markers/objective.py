@@ -606,7 +606,12 @@ def _cam1_candidates(cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, sv: Subjec
                            rig2.origins[beams], rig2.directions[beams], uv, w)
         X0, sel = [], []
         for h, (_a, _grp, ps) in enumerate(kept3):
-            for R, T in _distinct([(R_, T_) for R_, T_, _ in ps], limit=starts):
+            best_R, best_T = ps[0][0], ps[0][1]
+            # The best grid pose, its mirror (camera 2's tilt reflected about the wall normal:
+            # the second minimum of nearly parallel beams), and other distinct grid poses.
+            seeds = [(best_R, best_T), _mirror(best_R, best_T, plane)]
+            seeds += [(R_, T_) for R_, T_, _ in ps[1:]]
+            for R, T in _distinct(seeds, limit=starts):
                 X0.append(np.concatenate([sv.params, Rotation.from_matrix(R).as_rotvec(), T]))
                 sel.append(h)
         sel_a = np.array(sel)
@@ -636,6 +641,22 @@ def _cam1_candidates(cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, sv: Subjec
                 out.append(_Cand(float(res.cost[k]), a, res.x[k], res.jacobian[k], Observations(own, grp)))
     out.sort(key=lambda c: c.chi2)
     return out
+
+
+def _mirror(R: NDArray, T: NDArray, plane: Plane) -> tuple[NDArray, NDArray]:
+    """Camera 2's pose with its optical axis reflected about the wall normal, aimed at the same
+    wall point from the same distance along the axis."""
+    n = plane.normal
+    a = R[:, 2]
+    am = 2.0 * float(a @ n) * n - a
+    s = (plane.distance_mm - float(n @ T)) / max(float(n @ a), 1e-9)
+    C = T + s * a
+    v = np.cross(a, am)
+    sn, cs = float(np.linalg.norm(v)), float(a @ am)
+    if sn < 1e-12:
+        return R, T
+    rot = Rotation.from_rotvec(v / sn * np.arctan2(sn, cs)).as_matrix()
+    return rot @ R, C - s * am
 
 
 def _kabsch(q: NDArray, p: NDArray) -> tuple[NDArray, NDArray]:
@@ -708,7 +729,7 @@ def estimate_objective(
     gate_px: float = 4.0,
     sigma_floor_px: float = 0.02,
     min_beams: int | None = None,
-    starts_per_hypothesis: int = 6,
+    starts_per_hypothesis: int = 3,
 ) -> ObjectiveView:
     """Camera 2's pose from camera 1's image (and optionally camera 2's).
 
