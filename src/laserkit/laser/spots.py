@@ -241,7 +241,7 @@ def _noise_model(img: NDArray, color: str) -> _NoiseModel:
     """Fit ``sigma^2 = a + b B`` of the colour excess from a strided subsample (neighbour
     differences, robust spread per brightness bin)."""
     H, W = img.shape[:2]
-    step = max(1, int(np.sqrt(H * W / 60_000)))
+    step = max(1, int(np.sqrt(H * W / 30_000)))
     sub = img[::step, ::step].astype(np.float32)
     c = _CH[color]
     o = [k for k in range(3) if k != c]
@@ -249,15 +249,15 @@ def _noise_model(img: NDArray, color: str) -> _NoiseModel:
     bright = sub.mean(axis=2)
     d = (e[:, 1:] - e[:, :-1]).ravel() / np.sqrt(2.0)
     bm = 0.5 * (bright[:, 1:] + bright[:, :-1]).ravel()
-    edges = np.unique(np.quantile(bm, np.linspace(0, 1, 13)))
+    # Equal-count brightness bins from one sort; robust spread (MAD) per bin.
+    order = np.argsort(bm, kind="stable")
     xs, vs = [], []
-    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
-        m = (bm >= lo) & (bm <= hi)
-        if m.sum() < 50:
+    for chunk in np.array_split(order, 12):
+        if chunk.size < 50:
             continue
-        dd = d[m]
+        dd = d[chunk]
         mad = float(np.median(np.abs(dd - np.median(dd))))
-        xs.append(float(np.median(bm[m])))
+        xs.append(float(bm[chunk[chunk.size // 2]]))
         vs.append((mad / 0.6745) ** 2)
     if not xs:
         return _NoiseModel(0.09, 0.0)
