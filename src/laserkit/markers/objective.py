@@ -540,16 +540,11 @@ def _inflate(obs: Observations, base: Observations, x: NDArray, cam1: CameraMode
 def _polish(c: _Cand, cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, cam2: CameraModel | None,
             calibrated_noise: bool = True) -> _Cand:
     """Refine a candidate to full convergence, with the calibration spread in the noise."""
-    obs = c.obs
-    x = c.x
-    for _ in range(2 if calibrated_noise else 1):
-        if calibrated_noise:
-            obs = _inflate(obs, c.obs, x, cam1, rig1, rig2, cam2)
-        r = batch_lm(_model(cam1, rig1, rig2, obs, cam2), x[None], max_iter=100, tol=1e-10, atol=1e-4)
-        if not np.isfinite(r.cost[0]):
-            return c
-        x = r.x[0]
-    return _Cand(float(r.cost[0]), c.assignment, x, r.jacobian[0], obs)
+    obs = _inflate(c.obs, c.obs, c.x, cam1, rig1, rig2, cam2) if calibrated_noise else c.obs
+    r = batch_lm(_model(cam1, rig1, rig2, obs, cam2), c.x[None], max_iter=100, tol=1e-10, atol=1e-4)
+    if not np.isfinite(r.cost[0]):
+        return c
+    return _Cand(float(r.cost[0]), c.assignment, r.x[0], r.jacobian[0], obs)
 
 
 def _representatives(cands: list[_Cand]) -> list[_Cand]:
@@ -634,7 +629,8 @@ def _cam1_candidates(cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, sv: Subjec
                              for k in range(len(cost))])
             return same | settled
 
-        res = batch_lm(model, np.array(X0), sel_a, stop=joined)
+        # Basins are told apart by chi^2 differences of order 1: stop at 0.01.
+        res = batch_lm(model, np.array(X0), sel_a, stop=joined, atol=1e-2)
         for k in range(len(X0)):
             if np.isfinite(res.cost[k]):
                 a, grp, _ = kept3[sel[k]]
