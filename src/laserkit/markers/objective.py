@@ -769,6 +769,8 @@ def estimate_objective(
     best_n = len(hyps[0])
     hyps = [a for a in hyps if len(a) == best_n]
     own = _own_group(sv, rig1)
+    if method == "paper":
+        return _paper_view(cam1, rig1, rig2, sv, own, hyps, spots1, sigma_floor_px)
     fused = cam2 is not None and spots2 is not None
     cands: list[_Cand] = []
     if fused:
@@ -806,15 +808,56 @@ def estimate_objective(
             for i, (u, v), sg in zip(*grp, strict=True):
                 spots_out.append(AssignedSpot(rig.beams[int(i)].name, rig.beams[int(i)].color, float(u), float(v),
                                               float(sg), "cam2"))
-    if method == "paper":
-        grp = _spot_group(a, spots1, sigma_floor_px)
-        x = solve_objective_paper(cam1, rig1, rig2, Observations(own, grp))
-        r = joint_residuals(x, cam1, rig1, rig2, Observations(own, grp))
-        chi2 = float(r @ r) if np.all(np.isfinite(r)) else float("inf")
-        fused = False
     pose = pose_from_params(x)
     return ObjectiveView(pose, plane_from_params(x[:3], "cam1"), x, cov, tuple(spots_out), method, fused,
                          float(chi2), int(dof))
+
+
+def _paper_view(cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, sv: SubjectView, own: tuple,
+                hyps: list[dict[int, int]], spots1: Sequence[Spot], floor: float) -> ObjectiveView:
+    """The published closed forms for every assignment; the one whose pose reprojects camera
+    2's spots best is kept (ambiguous if another is about as good). Its covariance is the
+    linear propagation of the spot noise through the closed forms."""
+    scored = []
+    for a in hyps:
+        grp = _spot_group(a, spots1, floor)
+        obs = Observations(own, grp)
+        try:
+            x = solve_objective_paper(cam1, rig1, rig2, obs)
+        except EstimationError as exc:
+            scored.append((np.inf, a, None, str(exc)))
+            continue
+        r = joint_residuals(x, cam1, rig1, rig2, obs)
+        scored.append((float(r @ r) if np.all(np.isfinite(r)) else np.inf, a, x, ""))
+    scored.sort(key=lambda t: t[0])
+    if not scored or not np.isfinite(scored[0][0]):
+        why = scored[0][3] if scored else "no assignment"
+        raise EstimationError(f"the paper method found no pose: {why}")
+    chi2, a, x, _ = scored[0]
+    if len(scored) > 1 and np.isfinite(scored[1][0]) and scored[1][0] <= max(3.0 * chi2, chi2 + 16.0):
+        raise EstimationError(f"ambiguous correspondence of camera 2's spots for the paper method (chi2 {chi2:.1f} "
+                              f"and {scored[1][0]:.1f})")
+    grp = _spot_group(a, spots1, floor)
+    obs = Observations(own, grp)
+    # Linear propagation of the spot noise through the closed forms.
+    uv = grp[1].ravel().copy()
+    J = np.zeros((9, uv.size))
+    h = 1e-3
+    for k in range(uv.size):
+        q = uv.copy()
+        q[k] += h
+        try:
+            xk = solve_objective_paper(cam1, rig1, rig2, Observations(own, (grp[0], q.reshape(-1, 2), grp[2])))
+        except EstimationError:
+            xk = x
+        J[:, k] = (xk - x) / h
+    cov = J @ np.diag(np.repeat(grp[2] ** 2, 2)) @ J.T
+    spots_out = list(sv.spots) + [
+        AssignedSpot(rig2.beams[i].name, spots1[k].color, spots1[k].u, spots1[k].v,
+                     float(np.hypot(spots1[k].sigma_px, floor)), "cam1") for i, k in sorted(a.items())]
+    del obs
+    return ObjectiveView(pose_from_params(x), plane_from_params(x[:3], "cam1"), x, cov, tuple(spots_out), "paper",
+                         False, float(chi2), int(2 * (len(own[0]) + len(grp[0])) - 9))
 
 
 def _predicted_matches(rig: BeamRig, x: NDArray, cam2: CameraModel, spots2: Sequence[Spot], gate_px: float,
