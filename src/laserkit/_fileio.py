@@ -11,17 +11,23 @@ import yaml
 
 from laserkit.errors import InputError
 
-__all__ = ["atomic_write_text", "load_yaml_mapping", "dump_yaml"]
+__all__ = ["atomic_write_bytes", "atomic_write_text", "load_yaml_mapping", "dump_yaml"]
 
 
-def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
-    """Write ``text`` to ``path`` atomically: a crash never leaves a partial file behind."""
+def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically: a crash never leaves a partial file behind.
+
+    The file gets the permissions a plain ``open(path, "w")`` would give (mkstemp's temporary
+    file is owner-only)."""
     p = Path(path)
     p.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
     try:
-        with os.fdopen(fd, "w", encoding="utf-8") as fh:
-            fh.write(text)
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)
         os.replace(tmp, p)
     except BaseException:
         try:
@@ -30,6 +36,11 @@ def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
             pass
         raise
     return p
+
+
+def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
+    """Write ``text`` (UTF-8) to ``path`` atomically (see :func:`atomic_write_bytes`)."""
+    return atomic_write_bytes(path, text.encode("utf-8"))
 
 
 def load_yaml_mapping(path: str | os.PathLike[str], what: str = "file") -> dict[str, Any]:

@@ -32,13 +32,14 @@ import os
 import platform
 import tempfile
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from laserkit.apps.scan_demo import compare_pieces
+from laserkit.bench._timing import cpu_median, one_core
 from laserkit.scan.pieces import measure_pieces
 from laserkit.scan.pipeline import ScanSetup, scan_pieces
 from laserkit.scan.profiles import extract_profiles
@@ -52,14 +53,6 @@ __all__ = ["run", "format_markdown", "markdown", "render_cached", "figures", "ME
 METHOD_ROWS = ("better", "paper", "paper_measure")
 
 
-def _cpu_median(fn: Callable[[], object], repeats: int) -> float:
-    fn()
-    ts = []
-    for _ in range(repeats):
-        t0 = time.process_time()
-        fn()
-        ts.append(time.process_time() - t0)
-    return float(np.median(ts))
 
 
 def render_cached(seed: int, n_pieces: int, touching: int, cache: Path, rig: ConveyorRig, n_frames: int | None = None
@@ -146,26 +139,21 @@ def _speed(rig: ConveyorRig, cache: Path, repeats: int, n_frames: int) -> dict[s
     from laserkit.laser.stripes import extract_stripe_batch
 
     frames, travel, _ = render_cached(100, 6, 2, cache, rig, n_frames=n_frames)
-    threads = cv2.getNumThreads()
-    affinity = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
-    cv2.setNumThreads(1)
-    if affinity:
-        os.sched_setaffinity(0, {min(affinity)})
-    try:
+    with one_core():
         t0 = time.process_time()
         setup = ScanSetup(rig.camera, rig.sheet_plane_cam, rig.camera_from_belt)
         setup_s = time.process_time() - t0
         args = (frames, travel, rig.camera, rig.sheet_plane_cam, rig.camera_from_belt)
-        whole = _cpu_median(lambda: scan_pieces(*args, setup=setup), repeats)
+        whole = cpu_median(lambda: scan_pieces(*args, setup=setup), repeats)
         res = scan_pieces(*args, setup=setup)
         stages = {k: v for k, v in res.timings_s.items() if k not in ("total", "setup")}
-        profiles = _cpu_median(lambda: extract_profiles(frames, rows=setup.rows), repeats)
-        full_rows = _cpu_median(lambda: extract_profiles(frames), max(1, repeats // 2))
-        copy = _cpu_median(lambda: frames.copy(), repeats)
+        profiles = cpu_median(lambda: extract_profiles(frames, rows=setup.rows), repeats)
+        full_rows = cpu_median(lambda: extract_profiles(frames), max(1, repeats // 2))
+        copy = cpu_median(lambda: frames.copy(), repeats)
         sub = frames[:50]
-        general = _cpu_median(lambda: extract_stripe_batch(sub), max(1, repeats // 2)) / sub.shape[0]
+        general = cpu_median(lambda: extract_stripe_batch(sub), max(1, repeats // 2)) / sub.shape[0]
         pngs = [cv2.imencode(".png", f)[1] for f in frames[:100]]
-        decode = _cpu_median(lambda: [cv2.imdecode(b, cv2.IMREAD_UNCHANGED) for b in pngs], max(1, repeats // 2))
+        decode = cpu_median(lambda: [cv2.imdecode(b, cv2.IMREAD_UNCHANGED) for b in pngs], max(1, repeats // 2))
         F = frames.shape[0]
         return {"frames": F, "frame": list(frames.shape[1:]), "rows_read": list(setup.rows),
                 "setup_s": setup_s, "scan_s": whole, "scan_ms_per_frame": 1e3 * whole / F,
@@ -174,10 +162,6 @@ def _speed(rig: ConveyorRig, cache: Path, repeats: int, n_frames: int) -> dict[s
                 "extract_stripe_batch_1000_frames_s": general * 1000,
                 "png_decode_ms_per_frame": 1e3 * decode / len(pngs), "points": len(res.cloud),
                 "pieces": len(res.pieces)}
-    finally:
-        cv2.setNumThreads(threads)
-        if affinity:
-            os.sched_setaffinity(0, affinity)
 
 
 def _geometry(angles: Sequence[float] = (10, 15, 20, 25, 30, 40)) -> list[dict[str, Any]]:

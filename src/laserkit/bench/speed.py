@@ -1,33 +1,27 @@
 """Speed of the core paths, each beside a baseline measured in the same run.
 
-Times are CPU seconds of this process (``time.process_time``) with OpenCV limited to one
-thread, medians of repeats: the machines are shared, and wall-clock times move with the load.
+Times are CPU seconds of this process (``time.process_time``) pinned to one core with OpenCV on
+one thread, medians of repeats: the machines are shared, and wall-clock times move with the load.
 """
 
 from __future__ import annotations
 
 import os
 import platform
-import time
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from laserkit.bench._timing import cpu_median, one_core
+
 __all__ = ["run", "markdown", "median_cpu_s", "machine"]
 
 
 def median_cpu_s(fn: Callable[[], Any], repeats: int, warmup: int = 1) -> float:
     """Median CPU time of ``fn`` over ``repeats`` calls, seconds."""
-    for _ in range(warmup):
-        fn()
-    ts = []
-    for _ in range(repeats):
-        t0 = time.process_time()
-        fn()
-        ts.append(time.process_time() - t0)
-    return float(np.median(ts))
+    return cpu_median(fn, repeats, warmup=warmup)
 
 
 def machine() -> dict[str, Any]:
@@ -51,11 +45,9 @@ def run(quick: bool = False, progress: Callable[[int, int], None] | None = None)
     from laserkit.markers.subject import estimate_subject
     from laserkit.sim import render
 
-    threads = cv2.getNumThreads()
-    cv2.setNumThreads(1)
     reps = 3 if quick else 7
     rows: list[dict[str, Any]] = []
-    try:
+    with one_core():
         truth = Pose.from_rt(Rotation.from_euler("xyz", [8.0, -5.0, 2.0], degrees=True).as_matrix(),
                              [200.0, -35.0, 600.0], "cam1", "cam2")
         plane = Plane([0.0, 0.0, 1.0], 1800.0)
@@ -91,8 +83,6 @@ def run(quick: bool = False, progress: Callable[[int, int], None] | None = None)
                      "target_ms": 50.0})
         if progress:
             progress(7, 7)
-    finally:
-        cv2.setNumThreads(threads)
     return {"rows": rows, "machine": machine(), "quick": quick}
 
 
@@ -106,5 +96,5 @@ def markdown(result: dict[str, Any]) -> str:
                      f"| {r['task']} | {r['cpu_ms']:.1f}{extra} | | | |")
     m = result["machine"]
     lines += ["", f"Machine: {m['processor']}, {m['cpus']} CPUs, Python {m['python']}, numpy {m['numpy']}, "
-                  f"OpenCV {m['opencv']} (1 thread), load average {m['load_avg']}."]
+                  f"OpenCV {m['opencv']} (one pinned core), load average {m['load_avg']}."]
     return "\n".join(lines)

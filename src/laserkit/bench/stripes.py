@@ -27,6 +27,7 @@ from typing import Any
 
 import numpy as np
 
+from laserkit.bench._timing import cpu_median, one_core
 from laserkit.camera import mono_camera
 from laserkit.geometry import Pose, rot_x, rot_y, rot_z
 from laserkit.laser.stripes import METHODS, StripeResult, extract_stripe, extract_stripe_batch
@@ -176,41 +177,21 @@ def _pooled(rd: _Rendered, method: str, peak_dn: float, seeds: Sequence[int], ba
 
 
 # ---------------------------------------------------------------------------------- speed
-def _cpu_median(fn: Callable[[], object], repeats: int, inner: int = 1) -> float:
-    """Median CPU time of ``fn`` (seconds per call), over ``repeats`` timings of ``inner`` calls."""
-    fn()  # warm-up
-    ts = []
-    for _ in range(repeats):
-        t0 = time.process_time()
-        for _ in range(inner):
-            fn()
-        ts.append((time.process_time() - t0) / inner)
-    return float(np.median(ts))
 
 
 def _speed(frames: np.ndarray, methods: Sequence[str], repeats: int) -> dict[str, Any]:
-    import cv2
 
-    threads = cv2.getNumThreads()
-    affinity = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
-    cv2.setNumThreads(1)
-    if affinity:
-        os.sched_setaffinity(0, {min(affinity)})
-    try:
+    with one_core():
         F, H, W = frames.shape
-        copy_s = _cpu_median(lambda: frames[0].copy(), repeats, inner=200)
+        copy_s = cpu_median(lambda: frames[0].copy(), repeats, inner=200)
         out = []
         for m in methods:
-            single = _cpu_median(lambda m=m: [extract_stripe(f, m) for f in frames], repeats) / F
-            batch = _cpu_median(lambda m=m: extract_stripe_batch(frames, m), repeats) / F
+            single = cpu_median(lambda m=m: [extract_stripe(f, m) for f in frames], repeats) / F
+            batch = cpu_median(lambda m=m: extract_stripe_batch(frames, m), repeats) / F
             out.append({"method": m, "single_ms": 1e3 * single, "batch_ms": 1e3 * batch,
                         "single_profiles_per_s": W / single, "batch_profiles_per_s": W / batch,
                         "single_ratio_to_copy": single / copy_s, "batch_ratio_to_copy": batch / copy_s})
         return {"frame": [H, W], "frames_per_batch": F, "copy_ms": 1e3 * copy_s, "methods": out}
-    finally:
-        cv2.setNumThreads(threads)
-        if affinity:
-            os.sched_setaffinity(0, affinity)
 
 
 # ---------------------------------------------------------------------------------- run

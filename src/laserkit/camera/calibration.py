@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import io
 import os
-import tempfile
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,6 +33,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
+from laserkit._fileio import atomic_write_bytes
 from laserkit.camera.boards import Board, Detection, Rejection, detect_boards
 from laserkit.camera.camera_file import save_camera
 from laserkit.camera.model import CameraModel
@@ -372,25 +372,6 @@ def save_calibration(result: CalibrationResult, path: str | os.PathLike[str]) ->
     statistics (:func:`calibration_statistics`). :func:`laserkit.camera.load_camera` reads it back
     (it ignores the extra keys)."""
     return save_camera(result.camera, path, extra={"calibration": calibration_statistics(result)})
-
-
-def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically (the bytes twin of ``laserkit._fileio.atomic_write_text``,
-    where it belongs)."""
-    p = Path(path)
-    p.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{p.name}.", suffix=".tmp", dir=p.parent)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            fh.write(data)
-        os.replace(tmp, p)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except FileNotFoundError:
-            pass
-        raise
-    return p
 
 
 def residual_figure_png(result: CalibrationResult, *, title: str | None = None,

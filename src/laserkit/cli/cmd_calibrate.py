@@ -120,7 +120,7 @@ def run_camera(args: argparse.Namespace) -> int:
     figure = residual_figure_png(res) if args.figure else None
     out = save_calibration(res, args.output)
     if figure is not None:
-        from laserkit.camera.calibration import atomic_write_bytes
+        from laserkit._fileio import atomic_write_bytes
 
         atomic_write_bytes(args.figure, figure)
     summary = res.to_dict()

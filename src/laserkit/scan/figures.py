@@ -91,6 +91,6 @@ def cloud_figure_png(result: ScanResult, *, max_points: int = 40000, title: str 
 
 def save_figure(png: bytes, path: str | os.PathLike[str]) -> Path:
     """Write PNG bytes atomically."""
-    from laserkit.camera.calibration import atomic_write_bytes
+    from laserkit._fileio import atomic_write_bytes
 
     return atomic_write_bytes(path, png)
