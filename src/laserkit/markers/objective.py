@@ -20,10 +20,8 @@ about as well the result is reported as ambiguous instead of guessing.
 
 from __future__ import annotations
 
-import itertools
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
-from functools import lru_cache
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -32,316 +30,43 @@ from scipy.spatial.transform import Rotation
 
 from laserkit.camera import CameraModel
 from laserkit.errors import EstimationError, InputError
-from laserkit.geometry import Plane, Pose
 from laserkit.laser.spots import Spot
 from laserkit.markers._batch import BatchModel, batch_lm
+from laserkit.markers._search import (
+    MAX_HYPOTHESES,
+    _distinct,
+    _grid_poses,
+    _hypotheses,
+    _kabsch,
+    _mirror,
+    _rotation_grid,
+)
 from laserkit.markers._solve import levenberg_marquardt
+from laserkit.markers.objective_model import (
+    _STEPS,
+    ObjectiveView,
+    Observations,
+    _empty,
+    _hits,
+    _model,
+    _own_group,
+    _Problem,
+    _spot_group,
+    _wall_points,
+    joint_residuals,
+    params_from_pose,
+    pose_from_params,
+)
+from laserkit.markers.objective_paper import _paper_view, solve_objective_paper
 from laserkit.markers.rig import BeamRig
-from laserkit.markers.subject import AssignedSpot, SubjectView, estimate_subject, solve_subject_paper
+from laserkit.markers.subject import AssignedSpot, SubjectView, estimate_subject
 from laserkit.markers.wall import (
     normal_from_angles,
-    params_from_plane,
     plane_from_params,
 )
 
 __all__ = ["ObjectiveView", "Observations", "joint_residuals", "solve_objective_ml", "solve_objective_paper",
-           "estimate_objective", "pose_from_params", "params_from_pose"]
-
-_STEPS = np.array([1e-7, 1e-7, 1e-4, 1e-7, 1e-7, 1e-7, 1e-4, 1e-4, 1e-4])
-
-
-def pose_from_params(x: NDArray) -> Pose:
-    """``cam1_from_cam2`` from the parameter vector."""
-    return Pose.from_rotvec(x[3:6], x[6:9], "cam1", "cam2")
-
-
-def params_from_pose(plane: Plane, cam1_from_cam2: Pose) -> NDArray[np.float64]:
-    """The parameter vector of a wall plane (camera 1 frame) and a pose."""
-    return np.concatenate([params_from_plane(plane), cam1_from_cam2.rotvec, cam1_from_cam2.t_mm])
-
-
-@dataclass(frozen=True)
-class Observations:
-    """Assigned spot pixels for the joint model.
-
-    Each group is (beam indices into its rig, pixels (K, 2), sigmas (K,)):
-
-    - ``c1_own``: camera 1's beams seen by camera 1;
-    - ``c1_other``: camera 2's beams seen by camera 1;
-    - ``c2_own``: camera 2's beams seen by camera 2 (fusion);
-    - ``c2_other``: camera 1's beams seen by camera 2 (fusion).
-    """
-
-    c1_own: tuple[NDArray, NDArray, NDArray]
-    c1_other: tuple[NDArray, NDArray, NDArray]
-    c2_own: tuple[NDArray, NDArray, NDArray] | None = None
-    c2_other: tuple[NDArray, NDArray, NDArray] | None = None
-
-    def count(self) -> int:
-        return sum(len(g[0]) for g in (self.c1_own, self.c1_other, self.c2_own, self.c2_other) if g is not None)
-
-
-def _empty() -> tuple[NDArray, NDArray, NDArray]:
-    return np.zeros(0, int), np.zeros((0, 2)), np.zeros(0)
-
-
-def _hits(o: NDArray, b: NDArray, n: NDArray, d: float) -> NDArray | None:
-    nb = b @ n
-    if np.any(nb <= 1e-9):
-        return None
-    t = (d - o @ n) / nb
-    if np.any(t <= 0):
-        return None
-    return o + t[:, None] * b
-
-
-def _rotvec_matrix(r: NDArray) -> NDArray:
-    """Rodrigues for one rotation vector with scalar maths (the solver's hot path)."""
-    x, y, z = float(r[0]), float(r[1]), float(r[2])
-    th2 = x * x + y * y + z * z
-    if th2 < 1e-16:
-        s, c = 1.0, 0.5
-    else:
-        th = th2**0.5
-        s, c = np.sin(th) / th, (1.0 - np.cos(th)) / th2
-    return np.array([
-        [1.0 - c * (y * y + z * z), c * x * y - s * z, c * x * z + s * y],
-        [c * x * y + s * z, 1.0 - c * (x * x + z * z), c * y * z - s * x],
-        [c * x * z - s * y, c * y * z + s * x, 1.0 - c * (x * x + y * y)],
-    ])
-
-
-class _Problem:
-    """The joint model's observations packed into arrays once, so that a residual evaluation
-    is a handful of vectorised operations (it runs thousands of times per frame)."""
-
-    def __init__(self, cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, obs: Observations,
-                 cam2: CameraModel | None = None) -> None:
-        self.cam1, self.cam2 = cam1, cam2
-        i1, uv1, s1 = obs.c1_own
-        i2, uv2, s2 = obs.c1_other
-        self.o_own, self.b_own = rig1.origins[i1], rig1.directions[i1]
-        self.o_oth, self.b_oth = rig2.origins[i2], rig2.directions[i2]
-        self.uv_c1 = np.vstack([uv1.reshape(-1, 2), uv2.reshape(-1, 2)])
-        self.w_c1 = 1.0 / np.concatenate([s1, s2])[:, None]
-        self.n1 = len(i1)
-        self.fused = obs.c2_own is not None or obs.c2_other is not None
-        if self.fused:
-            if cam2 is None:
-                raise InputError("fused observations need camera 2's model")
-            j1, vv1, t1 = obs.c2_own if obs.c2_own is not None else _empty()
-            j2, vv2, t2 = obs.c2_other if obs.c2_other is not None else _empty()
-            self.o_c2own, self.b_c2own = rig2.origins[j1], rig2.directions[j1]
-            self.o_c2oth, self.b_c2oth = rig1.origins[j2], rig1.directions[j2]
-            self.uv_c2 = np.vstack([vv1.reshape(-1, 2), vv2.reshape(-1, 2)])
-            self.w_c2 = 1.0 / np.concatenate([t1, t2])[:, None]
-            self.m1 = len(j1)
-        self.size = 2 * (self.uv_c1.shape[0] + (self.uv_c2.shape[0] if self.fused else 0))
-
-    def residuals(self, x: NDArray) -> NDArray:
-        bad = np.full(self.size, np.inf)
-        if not np.all(np.isfinite(x)):
-            return bad
-        cx_, sx_, cy_, sy_ = np.cos(x[0]), np.sin(x[0]), np.cos(x[1]), np.sin(x[1])
-        n = np.array([sy_, -sx_ * cy_, cx_ * cy_])
-        d = float(x[2])
-        R = _rotvec_matrix(x[3:6])
-        T = x[6:9]
-        O = np.vstack([self.o_own, self.o_oth @ R.T + T])
-        B = np.vstack([self.b_own, self.b_oth @ R.T])
-        nb = B @ n
-        if nb.min() <= 1e-9:
-            return bad
-        t = (d - O @ n) / nb
-        X = O + t[:, None] * B
-        if t.min() <= 0 or X[:, 2].min() <= 0:
-            return bad
-        r1 = ((self.cam1.project_raw(X) - self.uv_c1) * self.w_c1).ravel()
-        if not self.fused:
-            return r1
-        n2 = R.T @ n
-        d2 = d - float(n @ T)
-        if d2 <= 0:
-            return bad
-        parts = []
-        if self.m1:
-            nb2 = self.b_c2own @ n2
-            if nb2.min() <= 1e-9:
-                return bad
-            t2 = (d2 - self.o_c2own @ n2) / nb2
-            if t2.min() <= 0:
-                return bad
-            parts.append(self.o_c2own + t2[:, None] * self.b_c2own)
-        if len(self.o_c2oth):
-            nb3 = self.b_c2oth @ n
-            if nb3.min() <= 1e-9:
-                return bad
-            t3 = (d - self.o_c2oth @ n) / nb3
-            if t3.min() <= 0:
-                return bad
-            parts.append((self.o_c2oth + t3[:, None] * self.b_c2oth - T) @ R)
-        X2 = np.vstack(parts)
-        if X2[:, 2].min() <= 0:
-            return bad
-        r2 = ((self.cam2.project_raw(X2) - self.uv_c2) * self.w_c2).ravel()  # type: ignore[union-attr]
-        return np.concatenate([r1, r2])
-
-
-def joint_residuals(
-    x: NDArray, cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, obs: Observations, cam2: CameraModel | None = None,
-) -> NDArray[np.float64]:
-    """Normalised reprojection residuals of all observations for parameters ``x`` (9,):
-    camera 1's image first (its own beams, then camera 2's), then camera 2's (fused).
-
-    Returns an array of infinities when a beam would miss the wall or a spot fall behind a
-    camera (the solver rejects such steps).
-    """
-    return _Problem(cam1, rig1, rig2, obs, cam2).residuals(x)
-
-
-@dataclass(frozen=True)
-class ObjectiveView:
-    """Camera 2's pose in camera 1's frame, and the wall.
-
-    Attributes
-    ----------
-    cam1_from_cam2 : Pose
-    plane : Plane
-        The wall in camera 1's frame.
-    params : ndarray, shape (9,)
-    covariance : ndarray, shape (9, 9)
-        Of ``params`` (inverse Fisher information for ``ml``).
-    spots : tuple of AssignedSpot
-    method : str
-    fused : bool
-        Camera 2's own image was used.
-    chi2 : float
-    dof : int
-    """
-
-    cam1_from_cam2: Pose
-    plane: Plane
-    params: NDArray[np.float64]
-    covariance: NDArray[np.float64] = field(repr=False)
-    spots: tuple[AssignedSpot, ...]
-    method: str
-    fused: bool
-    chi2: float
-    dof: int
-
-    @property
-    def position_mm(self) -> NDArray[np.float64]:
-        return self.cam1_from_cam2.t_mm
-
-    def position_std_mm(self) -> NDArray[np.float64]:
-        return np.sqrt(np.maximum(np.diag(self.covariance)[6:9], 0.0))
-
-    def rotation_std_rad(self) -> NDArray[np.float64]:
-        """Standard deviations of the rotation vector's components (small-angle: about camera 1's axes)."""
-        return np.sqrt(np.maximum(np.diag(self.covariance)[3:6], 0.0))
-
-    def to_dict(self) -> dict[str, Any]:
-        rx, ry, rz = Rotation.from_matrix(self.cam1_from_cam2.R).as_euler("xyz")
-        return {
-            "cam1_from_cam2": self.cam1_from_cam2.to_list(),
-            "position_mm": [float(v) for v in self.position_mm],
-            "rotation_xyz_deg": [float(np.degrees(a)) for a in (rx, ry, rz)],
-            "plane": self.plane.to_dict(),
-            # An unobservable component (camera 1 alone, camera 2 parallel to the wall) is None.
-            "std": {"position_mm": [float(v) if np.isfinite(v) else None for v in self.position_std_mm()],
-                    "rotation_deg": [float(np.degrees(v)) if np.isfinite(v) else None
-                                     for v in self.rotation_std_rad()]},
-            "spots": [s.to_dict() for s in self.spots],
-            "method": self.method,
-            "fused": self.fused,
-            "chi2": self.chi2,
-            "dof": self.dof,
-        }
-
-
-@lru_cache(maxsize=4)
-def _canonical_grid(max_tilt_deg: float, step_deg: float, roll_step_deg: float) -> NDArray[np.float64]:
-    """Rotations (G, 3, 3) whose z axis spans a cap around +z, with every roll about that axis."""
-    axes = [np.array([0.0, 0.0, 1.0])]
-    for tilt in np.arange(step_deg, max_tilt_deg + 1e-9, step_deg):
-        k = max(int(round(360.0 * np.sin(np.radians(tilt)) / step_deg)), 3)
-        t = np.radians(tilt)
-        az = np.arange(k) * 2 * np.pi / k
-        axes += list(np.column_stack([np.sin(t) * np.cos(az), np.sin(t) * np.sin(az), np.full(k, np.cos(t))]))
-    a = np.array(axes)  # (A, 3)
-    ref = np.array([1.0, 0.0, 0.0]) - a[:, :1] * a  # x projected off each axis
-    ref /= np.linalg.norm(ref, axis=1, keepdims=True)
-    side = np.cross(a, ref)
-    rolls = np.radians(np.arange(0.0, 360.0, roll_step_deg))
-    x = np.cos(rolls)[None, :, None] * ref[:, None, :] + np.sin(rolls)[None, :, None] * side[:, None, :]
-    z = np.broadcast_to(a[:, None, :], x.shape)
-    y = np.cross(z, x)
-    R = np.stack([x, y, z], axis=-1).reshape(-1, 3, 3)
-    R.setflags(write=False)
-    return R
-
-
-def _rotation_grid(n: NDArray, max_tilt_deg: float = 75.0, step_deg: float = 12.5,
-                   roll_step_deg: float = 15.0) -> NDArray[np.float64]:
-    """Rotations (G, 3, 3) whose z axis spans a cap of directions around the wall normal ``n``
-    and every roll: the canonical grid carried into the wall's frame."""
-    e1 = np.array([1.0, 0.0, 0.0]) - n[0] * n
-    e1 /= np.linalg.norm(e1)
-    R_1w = np.column_stack([e1, np.cross(n, e1), n])
-    return R_1w[None] @ _canonical_grid(max_tilt_deg, step_deg, roll_step_deg)
-
-
-def _grid_poses(P: NDArray, o: NDArray, b: NDArray, n: NDArray, d: float, grid: NDArray, keep: int = 3
-                ) -> list[list[tuple[NDArray, NDArray, float]]]:
-    """Best poses of a rotation grid for assignments sharing the same beams.
-
-    For each rotation R the translation that best puts the beams through the wall points is
-    linear (points-to-lines least squares: ``sum_k (I - m_k m_k^T) (P_k - R o_k - T) = 0`` with
-    ``m_k = R b_k``), so the whole grid is scored at once for every assignment; the matrix of
-    that system depends only on the beams, not on which spots are assigned to them.
-
-    Parameters
-    ----------
-    P : ndarray, shape (H, K, 3)
-        Wall points of the spots for H assignments of the same K beams.
-    o, b : ndarray, shape (K, 3)
-    grid : ndarray, shape (G, 3, 3)
-
-    Returns
-    -------
-    list (H) of lists of (R, T, cost mm^2), best first, at most ``keep`` each.
-    """
-    m = np.einsum("gij,kj->gki", grid, b)  # (G, K, 3)
-    Ro = np.einsum("gij,kj->gki", grid, o)  # (G, K, 3)
-    K = o.shape[0]
-    A = K * np.eye(3)[None] - np.einsum("gki,gkj->gij", m, m)  # sum_k (I - m m^T)
-    try:
-        Ainv = np.linalg.inv(A)
-    except np.linalg.LinAlgError:
-        return [[] for _ in range(P.shape[0])]
-    v = P[:, None, :, :] - Ro[None]  # (H, G, K, 3)
-    mv = np.einsum("gki,hgki->hgk", m, v)
-    c = v.sum(axis=2) - np.einsum("gki,hgk->hgi", m, mv)  # (H, G, 3)
-    T = np.einsum("gij,hgj->hgi", Ainv, c)
-    w = v - T[:, :, None, :]
-    t = np.einsum("gki,hgki->hgk", m, w)
-    cost = np.einsum("hgki,hgki->hg", w, w) - np.einsum("hgk,hgk->hg", t, t)
-    ok = (t.min(axis=2) > 0) & ((m @ n).min(axis=1) > 0)[None] & (d - T @ n > 0)
-    cost = np.where(ok, cost, np.inf)
-    out = []
-    for h in range(P.shape[0]):
-        order = np.argsort(cost[h])[:keep]
-        out.append([(grid[g], T[h, g], float(cost[h, g])) for g in order if np.isfinite(cost[h, g])])
-    return out
-
-
-def _wall_points(camera: CameraModel, uv: NDArray, plane: Plane) -> NDArray:
-    rays = camera.unproject(uv)
-    nd = rays @ plane.normal
-    if np.any(nd <= 1e-9):
-        raise EstimationError("a spot's ray does not meet the wall")
-    return rays * (plane.distance_mm / nd)[:, None]
-
+           "estimate_objective", "pose_from_params", "params_from_pose", "MAX_HYPOTHESES"]
 
 def solve_objective_ml(
     cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, obs: Observations, x0: NDArray, cam2: CameraModel | None = None,
@@ -368,92 +93,6 @@ def _check_rig2(rig2: BeamRig) -> None:
     if rig2.max_divergence_rad() < 1e-6:
         raise EstimationError("degenerate rig: all camera-2 beams are parallel, so camera 2's distance along "
                               "them cannot be observed (tilt at least one beam)")
-
-
-MAX_HYPOTHESES = 5000
-
-
-def _hypotheses(rig2: BeamRig, spots: Sequence[Spot], free: list[int], min_beams: int) -> list[dict[int, int]]:
-    """Colour-consistent assignments {beam index -> spot index}, largest first.
-
-    Raises
-    ------
-    EstimationError
-        More than :data:`MAX_HYPOTHESES` assignments (too many stray spots of the beams' colours).
-    """
-    n_total = 1
-    for color in set(rig2.colors):
-        nb = sum(1 for b in rig2.beams if b.color == color)
-        nc = sum(1 for k in free if spots[k].color == color)
-        m = min(nb, nc)
-        n_total *= int(np.prod(np.arange(nc - m + 1, nc + 1))) * int(
-            np.prod(np.arange(nb - m + 1, nb + 1)) // max(int(np.prod(np.arange(1, m + 1))), 1))
-    if n_total > MAX_HYPOTHESES:
-        counts = {c: sum(1 for k in free if spots[k].color == c) for c in sorted(set(rig2.colors))}
-        raise EstimationError(f"too many candidate spots for camera 2's beams ({counts}: {n_total} assignments); "
-                              "reduce stray light or raise the detection threshold")
-    per_color: dict[str, list[list[tuple[int, int]]]] = {}
-    for color in sorted(set(rig2.colors)):
-        beams = [i for i, b in enumerate(rig2.beams) if b.color == color]
-        cands = [k for k in free if spots[k].color == color]
-        m = min(len(beams), len(cands))
-        opts = []
-        for chosen in itertools.permutations(cands, m):
-            for beam_sel in itertools.combinations(beams, m):
-                opts.append(list(zip(beam_sel, chosen, strict=True)))
-        per_color[color] = opts or [[]]
-    out = []
-    for combo in itertools.product(*per_color.values()):
-        a = dict(pair for group in combo for pair in group)
-        if len(a) >= min_beams:
-            out.append(a)
-    out.sort(key=lambda a: -len(a))
-    return out
-
-
-def _own_group(sv: SubjectView, rig: BeamRig) -> tuple[NDArray, NDArray, NDArray]:
-    idx = np.array([rig.names.index(s.beam) for s in sv.spots])
-    uv = np.array([[s.u, s.v] for s in sv.spots])
-    sig = np.array([s.sigma_px for s in sv.spots])
-    return idx, uv, sig
-
-
-def _spot_group(a: dict[int, int], spots: Sequence[Spot], floor: float) -> tuple[NDArray, NDArray, NDArray]:
-    idx = np.array(sorted(a))
-    uv = np.array([[spots[a[i]].u, spots[a[i]].v] for i in idx]).reshape(-1, 2)
-    sig = np.sqrt(np.array([spots[a[i]].sigma_px for i in idx]) ** 2 + floor**2)
-    return idx, uv, sig
-
-
-def _distinct(starts: list[tuple[NDArray, NDArray]], min_rot_deg: float = 15.0, min_shift_mm: float = 100.0,
-              limit: int = 6) -> list[tuple[NDArray, NDArray]]:
-    """The best grid poses that differ from each other (rotation or position): one start per basin."""
-    out: list[tuple[NDArray, NDArray]] = []
-    for R, T in starts:
-        if all(np.degrees(np.arccos(np.clip((np.trace(R.T @ R2) - 1) / 2, -1, 1))) > min_rot_deg
-               or np.linalg.norm(T - T2) > min_shift_mm for R2, T2 in out):
-            out.append((R, T))
-            if len(out) >= limit:
-                break
-    return out
-
-
-def _model(cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, obs: Observations, cam2: CameraModel | None = None
-           ) -> BatchModel:
-    """The batched joint model of one set of observations."""
-    i1, uv1, s1 = obs.c1_own
-    i2, uv2, s2 = obs.c1_other
-    m = BatchModel(cam1, rig1.origins[i1], rig1.directions[i1], uv1, 1.0 / s1,
-                   rig2.origins[i2], rig2.directions[i2], uv2, 1.0 / s2)
-    if cam2 is not None and (obs.c2_own is not None or obs.c2_other is not None):
-        m.cam2 = cam2
-        if obs.c2_own is not None:
-            j, uv, sg = obs.c2_own
-            m.o_c2own, m.b_c2own, m.uv_c2own, m.w_c2own = rig2.origins[j], rig2.directions[j], uv, 1.0 / sg
-        if obs.c2_other is not None:
-            j, uv, sg = obs.c2_other
-            m.o_c2oth, m.b_c2oth, m.uv_c2oth, m.w_c2oth = rig1.origins[j], rig1.directions[j], uv, 1.0 / sg
-    return m
 
 
 def _covariance(J: NDArray) -> NDArray:
@@ -639,31 +278,6 @@ def _cam1_candidates(cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, sv: Subjec
     return out
 
 
-def _mirror(R: NDArray, T: NDArray, plane: Plane) -> tuple[NDArray, NDArray]:
-    """Camera 2's pose with its optical axis reflected about the wall normal, aimed at the same
-    wall point from the same distance along the axis."""
-    n = plane.normal
-    a = R[:, 2]
-    am = 2.0 * float(a @ n) * n - a
-    s = (plane.distance_mm - float(n @ T)) / max(float(n @ a), 1e-9)
-    C = T + s * a
-    v = np.cross(a, am)
-    sn, cs = float(np.linalg.norm(v)), float(a @ am)
-    if sn < 1e-12:
-        return R, T
-    rot = Rotation.from_rotvec(v / sn * np.arctan2(sn, cs)).as_matrix()
-    return rot @ R, C - s * am
-
-
-def _kabsch(q: NDArray, p: NDArray) -> tuple[NDArray, NDArray]:
-    """Rotation and translation with p ~ R q + T (least squares, no scale)."""
-    cq, cp = q.mean(axis=0), p.mean(axis=0)
-    U, _, Vt = np.linalg.svd((q - cq).T @ (p - cp))
-    D = np.diag([1.0, 1.0, np.sign(np.linalg.det(Vt.T @ U.T))])
-    R = Vt.T @ D @ U.T
-    return R, cp - R @ cq
-
-
 def _fused_candidates(cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, sv: SubjectView, own: tuple,
                       hyps: list[dict[int, int]], spots1: Sequence[Spot], cam2: CameraModel, spots2: Sequence[Spot],
                       floor: float, gate_px: float) -> list[_Cand]:
@@ -813,53 +427,6 @@ def estimate_objective(
                          float(chi2), int(dof))
 
 
-def _paper_view(cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, sv: SubjectView, own: tuple,
-                hyps: list[dict[int, int]], spots1: Sequence[Spot], floor: float) -> ObjectiveView:
-    """The published closed forms for every assignment; the one whose pose reprojects camera
-    2's spots best is kept (ambiguous if another is about as good). Its covariance is the
-    linear propagation of the spot noise through the closed forms."""
-    scored = []
-    for a in hyps:
-        grp = _spot_group(a, spots1, floor)
-        obs = Observations(own, grp)
-        try:
-            x = solve_objective_paper(cam1, rig1, rig2, obs)
-        except EstimationError as exc:
-            scored.append((np.inf, a, None, str(exc)))
-            continue
-        r = joint_residuals(x, cam1, rig1, rig2, obs)
-        scored.append((float(r @ r) if np.all(np.isfinite(r)) else np.inf, a, x, ""))
-    scored.sort(key=lambda t: t[0])
-    if not scored or not np.isfinite(scored[0][0]):
-        why = scored[0][3] if scored else "no assignment"
-        raise EstimationError(f"the paper method found no pose: {why}")
-    chi2, a, x, _ = scored[0]
-    if len(scored) > 1 and np.isfinite(scored[1][0]) and scored[1][0] <= max(3.0 * chi2, chi2 + 16.0):
-        raise EstimationError(f"ambiguous correspondence of camera 2's spots for the paper method (chi2 {chi2:.1f} "
-                              f"and {scored[1][0]:.1f})")
-    grp = _spot_group(a, spots1, floor)
-    obs = Observations(own, grp)
-    # Linear propagation of the spot noise through the closed forms.
-    uv = grp[1].ravel().copy()
-    J = np.zeros((9, uv.size))
-    h = 1e-3
-    for k in range(uv.size):
-        q = uv.copy()
-        q[k] += h
-        try:
-            xk = solve_objective_paper(cam1, rig1, rig2, Observations(own, (grp[0], q.reshape(-1, 2), grp[2])))
-        except EstimationError:
-            xk = x
-        J[:, k] = (xk - x) / h
-    cov = J @ np.diag(np.repeat(grp[2] ** 2, 2)) @ J.T
-    spots_out = list(sv.spots) + [
-        AssignedSpot(rig2.beams[i].name, spots1[k].color, spots1[k].u, spots1[k].v,
-                     float(np.hypot(spots1[k].sigma_px, floor)), "cam1") for i, k in sorted(a.items())]
-    del obs
-    return ObjectiveView(pose_from_params(x), plane_from_params(x[:3], "cam1"), x, cov, tuple(spots_out), "paper",
-                         False, float(chi2), int(2 * (len(own[0]) + len(grp[0])) - 9))
-
-
 def _predicted_matches(rig: BeamRig, x: NDArray, cam2: CameraModel, spots2: Sequence[Spot], gate_px: float,
                        floor: float, to_cam2: bool) -> tuple[NDArray, NDArray, NDArray]:
     """Spots in camera 2's image matched to ``rig``'s beams by predicting where they fall at
@@ -905,81 +472,3 @@ def _observations(own: tuple, a: dict[int, int], spots1: Sequence[Spot], floor: 
     grp = _spot_group(a, spots1, floor)
     return Observations(own, grp, _predicted_matches(rig2, x0, cam2, spots2, gate_px, floor, False),
                         _predicted_matches(rig1, x0, cam2, spots2, gate_px, floor, True))
-
-
-# ------------------------------------------------------------------------------------ paper
-def _rot(axis: int, a: float) -> NDArray:
-    v = np.zeros(3)
-    v[axis] = a
-    return Rotation.from_rotvec(v).as_matrix()
-
-
-def solve_objective_paper(cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, obs: Observations) -> NDArray:
-    """Our reading of the published closed forms (see docs/inspect.md); returns the 9 parameters.
-
-    Needs camera 2's rig to have 3 beams parallel to its axis at three corners of a rectangle
-    centred on the axis (quadrants 1, 2, 4) and at least one tilted beam. All spots are mapped
-    to the wall with pinhole rays (no distortion correction, as published).
-    """
-    own_idx, own_uv, _ = obs.c1_own
-    if len(own_idx) < 3:
-        raise EstimationError("the paper method needs camera 1's 3 own spots")
-    p_plane = solve_subject_paper(cam1, rig1.subset([rig1.names[i] for i in own_idx]), own_uv)
-    plane = plane_from_params(p_plane)
-    n = plane.normal
-    idx, uv, _ = obs.c1_other
-    xn = np.column_stack([(uv[:, 0] - cam1.cx) / cam1.fx, (uv[:, 1] - cam1.cy) / cam1.fy, np.ones(len(uv))])
-    P = xn * (plane.distance_mm / (xn @ n))[:, None]
-    by_beam = {int(i): P[k] for k, i in enumerate(idx)}
-    z = np.array([0.0, 0.0, 1.0])
-    par = [i for i, b in enumerate(rig2.beams) if np.allclose(b.direction, z, atol=1e-9)]
-    tilted = [i for i, b in enumerate(rig2.beams) if i not in par]
-    o = rig2.origins
-    corner = next((i for i in par if o[i, 0] > 0 and o[i, 1] < 0), None)  # quadrant 1
-    q2 = next((i for i in par if o[i, 0] < 0 and o[i, 1] < 0), None)
-    q4 = next((i for i in par if o[i, 0] > 0 and o[i, 1] > 0), None)
-    if len(par) != 3 or None in (corner, q2, q4) or not tilted:
-        raise EstimationError("the paper method needs camera 2's rig of 3 parallel beams in quadrants 1, 2, 4 "
-                              "and at least one tilted beam")
-    if any(i not in by_beam for i in (corner, q2, q4)):
-        raise EstimationError("the paper method needs the spots of all 3 parallel beams")
-    PA, PB, PC = by_beam[corner], by_beam[q2], by_beam[q4]
-    sx = float(np.linalg.norm(o[corner] - o[q2]))
-    sy = float(np.linalg.norm(o[corner] - o[q4]))
-    # Wall frame: e1 = camera 1's x projected on the wall, e2 = n x e1, normal n.
-    e1 = np.array([1.0, 0.0, 0.0]) - n[0] * n
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(n, e1)
-    R_1w = np.column_stack([e1, e2, n])
-    # theta_z: the line through markers 1 and 3 (quadrant 1 and quadrant 4: camera 2's y axis).
-    side = (PC - PA) @ R_1w
-    theta_z = float(np.arctan2(-side[0], side[1]))
-    # theta_x, theta_y from the marker spacings compared with the aligned case (unsigned).
-    cy_ = min(sx / max(float(np.linalg.norm(PA - PB)), 1e-9), 1.0)
-    cx_ = min(sy / max(float(np.linalg.norm(PA - PC)), 1e-9), 1.0)
-    ay, ax = float(np.arccos(cy_)), float(np.arccos(cx_))
-    centre = 0.5 * (PB + PC)  # intersection of the diagonals (with the virtual fourth marker)
-    best = None
-    for sgx, sgy in itertools.product((1, -1), (1, -1)):
-        R = R_1w @ _rot(2, theta_z) @ _rot(0, sgx * ax) @ _rot(1, sgy * ay)
-        axis = R @ z
-        # z from the tilted beams: offset of each tilted spot from where a parallel beam from the
-        # same origin would land, over the tangent of its tilt.
-        ranges = []
-        for i in tilted:
-            if i not in by_beam:
-                continue
-            tilt = float(np.arccos(np.clip(rig2.beams[i].direction @ z, -1, 1)))
-            virtual = centre + R @ np.array([o[i, 0], o[i, 1], 0.0])
-            virtual = virtual - ((virtual - centre) @ n) * n
-            ranges.append(float(np.linalg.norm(by_beam[i] - virtual)) / np.tan(tilt))
-        if not ranges:
-            raise EstimationError("the paper method needs the spot of at least one tilted beam")
-        rng_ = float(np.mean(ranges))
-        T = centre - rng_ * axis
-        x = np.concatenate([p_plane, Rotation.from_matrix(R).as_rotvec(), T])
-        r = joint_residuals(x, cam1, rig1, rig2, Observations(_empty(), obs.c1_other))
-        cost = float(r @ r) if np.all(np.isfinite(r)) else np.inf
-        if best is None or cost < best[0]:
-            best = (cost, x)
-    return best[1]
