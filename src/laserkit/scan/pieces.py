@@ -207,8 +207,11 @@ def segment_pieces(
         sub[1:-1, 1:-1] = lab[y:y + h, x:x + w] == k
         cnts, _ = cv2.findContours(sub, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_SIMPLE)
         hull_area = cv2.contourArea(cv2.convexHull(np.concatenate(cnts)))
+        # Solidity of the outline: cells missing inside the top (no stripe point there) are not necks.
+        outline = np.zeros_like(sub)
+        cv2.drawContours(outline, cnts, -1, 1, thickness=-1)
         parts = [sub.astype(bool)]
-        if hull_area > 0 and stats[k, cv2.CC_STAT_AREA] / hull_area < solidity:
+        if hull_area > 0 and np.count_nonzero(outline) / hull_area < solidity:
             parts = _split_necks(sub, hm.cell_mm, min_core_cells)
         for p in parts:
             m += 1
