@@ -15,19 +15,25 @@ dynamixel-sdk through DynamixelBus, AxGripper — over pseudo-terminals):
   out when the robot starts lifting (the obstacle disappears). Opening the jaws at the PLACE
   target puts the piece in the bin; elsewhere it falls back onto the belt (or the floor).
 * **Belt**: :class:`~laserkit.apps.conveyor.SimulatedConveyor` (constant speed, 0.1 mm encoder).
-* **Profiler**: :class:`~laserkit.apps.pickcell_sensor.ModelledProfiler` (truth plus a stated
-  error model; no rendering).
+* **Profiler** (``SimConfig.sensor``): ``"modelled"``,
+  :class:`~laserkit.apps.pickcell_sensor.ModelledProfiler` (truth plus a stated error model; no
+  rendering), or ``"rendered"``, :class:`~laserkit.apps.pickcell_profiler.RenderedProfiler`
+  (rendered laser-sheet frames of the belt through the real ``laserkit.scan`` pipeline).
 
-All share one time base, the emulated robot's clock (``time_scale`` wall seconds per second).
+All share one time base, the emulated robot's clock (``time_scale`` wall seconds per second),
+driven by a wall clock that the simulation can stop (:class:`FreezableClock`): while the rendered
+profiler renders and scans, the robot, the servos and the belt stand still, as if the profiler
+ran on its own hardware in real time.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 import random
 import threading
 import time
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -37,7 +43,8 @@ import numpy as np
 from laserkit.apps.conveyor import CellClock, CellLayout, ConveyorTracker, SimulatedConveyor
 from laserkit.apps.pickcell import CellConfig, CellReport, PickCell
 from laserkit.apps.pickcell_log import EventLog, plot_timeline
-from laserkit.apps.pickcell_sensor import ModelledProfiler, ProfilerErrorModel, TruePiece
+from laserkit.apps.pickcell_profiler import RenderedProfiler, RenderedProfilerConfig
+from laserkit.apps.pickcell_sensor import ModelledProfiler, PieceSensor, ProfilerErrorModel, TruePiece
 from laserkit.devices.abb_link import AbbLink, LinkTiming, TargetPose
 from laserkit.devices.dynamixel import DynamixelBus
 from laserkit.devices.dynamixel_tables import AX_12A
@@ -53,7 +60,52 @@ from laserkit.sim.abb_controller import (
 from laserkit.sim.dynamixel_bus import EmulatedDynamixelBus
 
 __all__ = ["SimConfig", "SimWorld", "SimResult", "parse_faults", "make_pieces", "run_simulation", "sim_link_timing",
-           "sim_gripper_config"]
+           "sim_gripper_config", "FreezableClock", "SENSORS", "truth_id"]
+
+#: The simulated profilers (``SimConfig.sensor``, ``laserkit cell --sensor``).
+SENSORS = ("modelled", "rendered")
+
+
+class FreezableClock:
+    """A wall clock (seconds, monotonic) that can be stopped: ``with clock.frozen(): ...`` —
+    inside, it reads the instant the freeze began; afterwards it runs on from there (the frozen
+    span is subtracted). Reading it takes no lock (the state is one tuple, replaced whole); nested
+    freezes count once."""
+
+    def __init__(self, base: Callable[[], float] = time.monotonic) -> None:
+        self._base = base
+        self._lock = threading.Lock()
+        self._state: tuple[float, float | None] = (0.0, None)  # (offset, frozen at)
+        self._depth = 0
+        self.frozen_s = 0.0
+        """Total wall time spent frozen, s."""
+
+    def __call__(self) -> float:
+        offset, frozen_at = self._state
+        return (frozen_at if frozen_at is not None else self._base()) - offset
+
+    @contextlib.contextmanager
+    def frozen(self) -> Iterator[None]:
+        with self._lock:
+            self._depth += 1
+            if self._depth == 1:
+                self._state = (self._state[0], self._base())
+        try:
+            yield
+        finally:
+            with self._lock:
+                self._depth -= 1
+                offset, frozen_at = self._state
+                if self._depth == 0 and frozen_at is not None:
+                    span = self._base() - frozen_at
+                    self.frozen_s += span
+                    self._state = (offset + span, None)
+
+
+def truth_id(ref: str) -> str:
+    """The true piece a sensor reference names: ``"sim-3@scan2.1"`` -> ``"sim-3"`` (the
+    rendered profiler appends its scan window and segment); other references unchanged."""
+    return ref.split("@", 1)[0] if ref.startswith("sim-") else ref
 
 
 def parse_faults(spec: str, seed: int = 0) -> tuple[FaultConfig, float]:
@@ -121,6 +173,11 @@ class SimConfig:
     unreachable_fraction : float
         Share of pieces placed on the far side of the belt, beyond the robot's reach.
     profiler : ProfilerErrorModel
+        The modelled profiler's errors (``sensor="modelled"``).
+    sensor : str
+        ``"modelled"`` (default) or ``"rendered"`` (:data:`SENSORS`).
+    rendered : RenderedProfilerConfig
+        The rendered profiler's rig and sampling (``sensor="rendered"``).
     cell : CellConfig, optional
         Default: ``CellConfig(belt_speed_mm_s=belt_speed_mm_s, idle_timeout_s=600)``.
     gripper : GripperConfig, optional
@@ -145,6 +202,8 @@ class SimConfig:
     spacing_mm: tuple[float, float] = (150.0, 230.0)
     unreachable_fraction: float = 0.1
     profiler: ProfilerErrorModel = field(default_factory=ProfilerErrorModel)
+    sensor: str = "modelled"
+    rendered: RenderedProfilerConfig = field(default_factory=RenderedProfilerConfig)
     cell: CellConfig | None = None
     gripper: GripperConfig | None = None
     capture_across_mm: float = 10.0
@@ -166,6 +225,11 @@ class SimConfig:
                 raise InputError(f"SimConfig {key}: expected 0 < low <= high, got {getattr(self, key)}")
         if not 0.0 <= self.unreachable_fraction <= 1.0 or not 0.0 <= self.weak_grip_share <= 1.0:
             raise InputError("SimConfig unreachable_fraction and weak_grip_share must be in [0, 1]")
+        if self.sensor not in SENSORS:
+            raise InputError(f"--sensor: expected one of {', '.join(SENSORS)}, got {self.sensor!r}")
+        if not isinstance(self.rendered, RenderedProfilerConfig):
+            raise InputError(f"SimConfig rendered: expected a RenderedProfilerConfig, "
+                             f"got {type(self.rendered).__name__}")
         parse_faults(self.faults, self.seed)  # validates
 
 
@@ -439,6 +503,41 @@ class _WorldDynamixelBus(EmulatedDynamixelBus):
         self._changed({i: self.register(i, "goal_position") for i in self._watch})
 
 
+class _SimPickCell(PickCell):
+    """The cell as the simulation runs it: the run ends when as many pieces have an outcome as
+    the sensor will have reported — every true piece, plus the extra measurements of a rendered
+    profiler (spurious or split segments) reported so far. ``max_pieces`` is that count, re-read
+    whenever the cell checks whether it is finished."""
+
+    def __init__(self, *args: Any, expected: Callable[[], int], **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._expected = expected
+
+    def _finished(self) -> bool:
+        if self._max_pieces is not None:
+            self._max_pieces = self._expected()
+        return super()._finished()
+
+
+def _make_sensor(config: SimConfig, pieces: Sequence[TruePiece], clock: FreezableClock | None) -> PieceSensor:
+    if config.sensor == "rendered":
+        return RenderedProfiler(pieces, config.rendered, seed=config.seed,
+                                freeze=clock.frozen if clock is not None else None)
+    return ModelledProfiler(pieces, config.profiler, seed=config.seed)
+
+
+def sensor_summary(sensor: PieceSensor) -> dict[str, Any]:
+    """What the run's profiler was and how well it measured (the CLI's ``sensor`` object)."""
+    if isinstance(sensor, RenderedProfiler):
+        return sensor.summary()
+    if isinstance(sensor, ModelledProfiler):
+        e = sensor.error
+        return {"kind": "modelled", "sigma_xy_mm": e.sigma_xy_mm, "sigma_size_mm": e.sigma_size_mm,
+                "sigma_height_mm": e.sigma_height_mm, "sigma_orientation_deg": math.degrees(e.sigma_orientation_rad),
+                "failure_rate": e.failure_rate, "report_lag_mm": e.report_lag_mm}  # fmt: skip
+    return {"kind": type(sensor).__name__}
+
+
 class _WorldAbbController(EmulatedAbbController):
     """The robot controller, telling the world when motions start."""
 
@@ -477,6 +576,10 @@ class SimResult:
     log_path: str | None = None
     timeline_path: str | None = None
     records: list[dict[str, Any]] = field(default_factory=list)
+    sensor: Any = None
+    """The run's profiler (a :class:`ModelledProfiler` or :class:`RenderedProfiler`)."""
+    frozen_s: float = 0.0
+    """Wall time during which the simulated world stood still (the rendered profiler at work), s."""
 
     def to_dict(self) -> dict[str, Any]:
         """The CLI's JSON object (DESIGN.md keys first)."""
@@ -491,6 +594,7 @@ class SimResult:
             "retries_by_kind": r["retries_by_kind"],
             "outcomes": r["outcomes"],
             "duration_s": self.wall_s,
+            "frozen_s": self.frozen_s,
             "cell_time_s": r["cell_time_s"],
             "moves_executed": len(self.executed),
             "moves_executed_twice": t["moves_executed_twice"],
@@ -503,6 +607,7 @@ class SimResult:
             "faults": self.config.faults,
             "time_scale": self.config.time_scale,
             "belt_speed_mm_s": self.config.belt_speed_mm_s,
+            "sensor": sensor_summary(self.sensor) if self.sensor is not None else {"kind": self.config.sensor},
         }
         if self.log_path:
             out["log"] = self.log_path
@@ -526,7 +631,8 @@ def _feasible(p: TruePiece, layout: CellLayout, gripper: GripperConfig, workspac
 
 
 def truth_check(report: CellReport, world: SimWorld, executed: Sequence[ExecutedMove],
-                failed_refs: set[str], layout: CellLayout, gripper: GripperConfig) -> dict[str, Any]:
+                failed_refs: set[str], layout: CellLayout, gripper: GripperConfig, *,
+                borderline_mm: float = 1.0) -> dict[str, Any]:
     """Compare the cell's books with the ground truth.
 
     ``lost``: true pieces without an outcome in the cell's books (or outcome-less pieces there);
@@ -536,15 +642,20 @@ def truth_check(report: CellReport, world: SimWorld, executed: Sequence[Executed
     ``moves_executed_twice``: motions the controller executed more than once (same session and
     sequence number); ``done_without_execution``: motions the cell saw done that the controller
     never executed; ``feasible`` / ``feasible_placed``: graspable, reachable, measured pieces and
-    how many of them are in the bin (pieces within 1 mm of a gripper limit are ``borderline_length``:
-    the measurement error may put them on either side, so they count neither way).
+    how many of them are in the bin (pieces within ``borderline_mm`` of a gripper limit are
+    ``borderline_length``: the measurement error may put them on either side, so they count neither
+    way); ``extra_reports``: outcomes of measurements that belong to no true piece (a rendered
+    profiler's spurious or split segments, refs ``extra@...``), which the cell handled like pieces.
+    References are compared by :func:`truth_id` (``sim-3@scan2.1`` is true piece 3).
     """
     by_ref: dict[str, list[Any]] = {}
     for o in report.outcomes:
-        by_ref.setdefault(o.ref, []).append(o)
+        by_ref.setdefault(truth_id(o.ref), []).append(o)
+    failed_refs = {truth_id(r) for r in failed_refs}
     truth_ids = sorted(world.pieces)
     lost = [pid for pid in truth_ids if f"sim-{pid}" not in by_ref] + list(report.unresolved)
-    placed_refs = [o.ref for o in report.outcomes if o.outcome == "placed"]
+    placed_refs = [truth_id(o.ref) for o in report.outcomes if o.outcome == "placed"]
+    extras = [o for o in report.outcomes if not truth_id(o.ref).startswith("sim-")]
     bin_refs = [f"sim-{pid}" for pid in world.bin]
     wrong = len(set(placed_refs) - set(bin_refs))
     unconfirmed = sorted(set(bin_refs) - set(placed_refs))
@@ -553,10 +664,10 @@ def truth_check(report: CellReport, world: SimWorld, executed: Sequence[Executed
     done = {(m["session"], m["seq"]) for m in report.moves}
     ws = Irb140Workspace()
     lo, hi = gripper.grasp_range_mm
-    # within 1 mm (3 sigma of the modelled length error) of a gripper limit, the measured length
-    # may fall on either side: such pieces are "borderline", counted neither way
+    # within borderline_mm (1 mm: 3 sigma of the modelled length error) of a gripper limit, the
+    # measured length may fall on either side: such pieces are "borderline", counted neither way
     borderline = [pid for pid in truth_ids if min(abs(world.pieces[pid].length_mm - lo),
-                                                  abs(world.pieces[pid].length_mm - hi)) < 1.0]  # fmt: skip
+                                                  abs(world.pieces[pid].length_mm - hi)) < borderline_mm]  # fmt: skip
     feasible = [pid for pid in truth_ids if f"sim-{pid}" not in failed_refs and pid not in borderline
                 and _feasible(world.pieces[pid], layout, gripper, ws)]  # fmt: skip
     in_bin = set(world.bin)
@@ -575,6 +686,8 @@ def truth_check(report: CellReport, world: SimWorld, executed: Sequence[Executed
         "feasible": len(feasible),
         "feasible_placed": sum(pid in in_bin for pid in feasible),
         "feasible_not_placed": [pid for pid in feasible if pid not in in_bin],
+        "extra_reports": len(extras),
+        "extra_outcomes": [{"piece": o.piece, "ref": o.ref, "outcome": o.outcome, "reason": o.reason} for o in extras],
     }
 
 
@@ -607,11 +720,15 @@ def run_simulation(
                             p.height_mm) for p in config.explicit_pieces]  # fmt: skip
     else:
         pieces = make_pieces(config, layout)
+    # only the rendered profiler stops the world; the modelled runs keep the plain monotonic clock
+    wall_clock = FreezableClock() if config.sensor == "rendered" else None
+    sensor = _make_sensor(config, pieces, wall_clock)  # rig tables built before the clock starts
     world = SimWorld(pieces, layout, gcfg, gripper_fail=gripper_fail, seed=config.seed,
                      capture_across_mm=config.capture_across_mm, capture_angle_rad=config.capture_angle_rad,
                      weak_grip_share=config.weak_grip_share)  # fmt: skip
     wall0 = time.perf_counter()
-    ctrl = _WorldAbbController(world, time_scale=ts, faults=faults)
+    ctrl = _WorldAbbController(world, time_scale=ts, faults=faults,
+                               clock=wall_clock if wall_clock is not None else time.monotonic)
     with ctrl:
         clock = CellClock(ctrl.now, ts)
         conveyor = SimulatedConveyor(config.belt_speed_mm_s, clock.now)
@@ -625,9 +742,9 @@ def run_simulation(
             # answer timeout 0.2 s: the emulator answers in about 1 ms, but shares 2 loaded cores
             with link, DynamixelBus(emu.port, 1_000_000, answer_timeout_s=0.2) as bus:
                 gripper = AxGripper(bus, gcfg, clock=clock.now, sleep=clock.sleep)
-                sensor = ModelledProfiler(pieces, config.profiler, seed=config.seed)
                 tracker = ConveyorTracker(conveyor, clock, config.belt_speed_mm_s)
-                cell = PickCell(link, gripper, sensor, tracker, clock, cell_cfg, log)
+                expected = getattr(sensor, "expected_reports", lambda: len(pieces))
+                cell = _SimPickCell(link, gripper, sensor, tracker, clock, cell_cfg, log, expected=expected)
                 report = cell.run(max_pieces=len(pieces))
             executed = ctrl.executed()
             device_errors = [e for e in (ctrl.error, emu.error) if e is not None]
@@ -636,11 +753,14 @@ def run_simulation(
         raise RuntimeError(f"pickcell simulation: an emulator thread failed: {device_errors[0]!r}")
     wall = time.perf_counter() - wall0
     failed_refs = {r["ref"] for r in records if r["kind"] == "intake" and "failure" in r}
-    truth = truth_check(report, world, executed, failed_refs, layout, gcfg)
+    # the rendered profiler's lengths are biased by up to ~1.3 mm (docs/pickcell.md): borderline within 2 mm
+    truth = truth_check(report, world, executed, failed_refs, layout, gcfg,
+                        borderline_mm=2.0 if config.sensor == "rendered" else 1.0)
     tl = None
     if timeline_path is not None:
         tl = str(plot_timeline(records, timeline_path,
                                title=f"pickcell: {len(pieces)} pieces, seed {config.seed}, faults "
                                      f"'{config.faults or 'none'}'"))  # fmt: skip
     return SimResult(report, truth, executed, ctrl.stats.as_dict(), config, wall, gripper_fail, list(world.events),
-                     str(log_path) if log_path is not None else None, tl, records)  # fmt: skip
+                     str(log_path) if log_path is not None else None, tl, records, sensor,
+                     wall_clock.frozen_s if wall_clock is not None else 0.0)  # fmt: skip

@@ -3,8 +3,14 @@
 Simulation::
 
     laserkit cell --sim [--pieces N] [--seed S] [--faults drop=P,corrupt=P,nak=P,gripper_fail=P,disconnect_every=N]
-                  [--time-scale TS] [--log events.jsonl] [--timeline timeline.png] [--json]
-    -> {"pieces": N, "placed": n, "rejected": [{"piece": id, "reason": ..}], "lost": 0, "retries": k, ...}
+                  [--sensor modelled|rendered] [--time-scale TS] [--log events.jsonl] [--timeline timeline.png] [--json]
+    -> {"pieces": N, "placed": n, "rejected": [{"piece": id, "reason": ..}], "lost": 0, "retries": k, ...,
+        "sensor": {"kind": .., ...}}
+
+``--sensor modelled`` (default): the truth plus a stated Gaussian error model (fast: 50 pieces in
+~15 s). ``--sensor rendered``: laser-sheet frames of the belt rendered as the pieces pass the line
+and measured by the real ``laserkit.scan`` pipeline (~4 s of rendering per piece on a loaded
+2-core machine); ``sensor`` then holds the measured accuracy against the truth.
 
 Exit codes: 0 ok; 2 bad arguments (``--faults`` that does not parse included); 3 the run broke an
 invariant (a piece lost, placed twice, a move executed twice); 4 device failure (hardware ports
@@ -32,6 +38,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0, help="random seed (default: %(default)s)")
     p.add_argument("--faults", default="",
                    help="injected faults, e.g. drop=0.05,corrupt=0.05,nak=0.05,gripper_fail=0.05,disconnect_every=40")
+    p.add_argument("--sensor", choices=("modelled", "rendered"), default="modelled",
+                   help="simulated profiler: 'modelled' (truth plus Gaussian errors, fast) or 'rendered' (rendered "
+                        "frames through the real scan pipeline, ~4 s per piece) (default: %(default)s)")
     p.add_argument("--time-scale", type=float, default=0.05,
                    help="wall seconds per cell second in simulation (default: %(default)s)")
     p.add_argument("--belt-speed", type=float, default=40.0, help="belt speed, mm/s (default: %(default)s)")
@@ -55,6 +64,19 @@ def _human(r: dict[str, Any]) -> str:
         f"feasible pieces {r['truth']['feasible']}, of them placed {r['truth']['feasible_placed']}",
         f"cell time {r['cell_time_s']:.1f} s, wall {r['duration_s']:.1f} s",
     ]
+    s = r.get("sensor", {})
+    if s.get("kind") == "rendered":
+        a = s["accuracy"]
+        lines.append(f"sensor: rendered {s['camera_px'][0]}x{s['camera_px'][1]}, {s['frames']} frames at "
+                     f"{s['step_mm']} mm in {s['windows']} windows, rendering {s['render_s']:.1f} s; "
+                     f"{s['measured']} measured, {len(s['failures'])} not, {s['extras']} extra")
+        if a.get("n"):
+            lines.append(f"  vs truth (max): centre {a['center_err_mm']['max']:.2f} mm, orientation "
+                         f"{a['orientation_err_deg']['max']:.2f} deg, length {a['length_err_mm']['max']:.2f} mm, "
+                         f"width {a['width_err_mm']['max']:.2f} mm, height {a['height_err_mm']['max']:.2f} mm")
+    elif s.get("kind") == "modelled":
+        lines.append(f"sensor: modelled (truth + {s['sigma_xy_mm']} mm / {s['sigma_orientation_deg']:.1f} deg "
+                     f"Gaussian errors, {s['failure_rate']:.0%} failures)")
     for rej in r["rejected"]:
         lines.append(f"  piece {rej['piece']}: {rej['reason']}")
     for key in ("log", "timeline"):
@@ -76,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
     if args.pieces < 0:
         raise InputError(f"--pieces must be >= 0, got {args.pieces}")
     cfg = SimConfig(pieces=args.pieces, seed=args.seed, faults=args.faults, time_scale=args.time_scale,
-                    belt_speed_mm_s=_positive(args.belt_speed, "--belt-speed"))  # fmt: skip
+                    belt_speed_mm_s=_positive(args.belt_speed, "--belt-speed"), sensor=args.sensor)  # fmt: skip
     res = run_simulation(cfg, log_path=args.log, timeline_path=args.timeline)
     out = res.to_dict()
     emit(args, out, _human)
