@@ -98,3 +98,34 @@ def test_hardware_gripper_port_absent_is_exit_4(capsys, tmp_path):
     with EmulatedAbbController(time_scale=0.01) as ctrl:  # a robot that answers, no gripper
         code, out, err = run(capsys, "cell", "--robot-port", ctrl.port, "--gripper-port", str(tmp_path / "usb"))
     assert code == 4 and out == "" and "usb" in err and len(err.strip().splitlines()) == 1
+
+
+def test_sensor_option(capsys):
+    code, out, err = run(capsys, "cell", "--sim", "--pieces", "1", "--seed", "3", "--json")
+    assert code == 0 and json.loads(out)["sensor"]["kind"] == "modelled"   # the default
+    with pytest.raises(SystemExit) as exc:
+        main(["cell", "--sim", "--sensor", "camera"])
+    _, err = capsys.readouterr()
+    assert exc.value.code == 2 and "--sensor" in err and len(err.strip().splitlines()) == 1
+    with pytest.raises(SystemExit):
+        main(["cell", "--help"])
+    assert "--sensor" in capsys.readouterr().out
+
+
+def test_sim_rendered_sensor_json(capsys):
+    # the default rendered rig (640x480, 500 mm view, 0.7 mm step): one piece, ~120 frames. Limits:
+    # about 1.5x the largest errors measured at this setting (docs/pickcell.md, 'The sensors')
+    code, out, err = run(capsys, "cell", "--sim", "--sensor", "rendered", "--pieces", "1", "--json")
+    assert code == 0 and err == ""
+    res = json.loads(out)
+    assert DESIGN_KEYS <= set(res) and res["pieces"] == 1 and res["lost"] == 0
+    assert res["placed"] + len(res["rejected"]) == 1
+    s = res["sensor"]
+    assert s["kind"] == "rendered" and s["camera_px"] == [640, 480] and s["step_mm"] == 0.7
+    assert s["frames"] > 0 and s["windows"] == 1 and res["frozen_s"] > 0
+    assert s["measured"] + len(s["failures"]) == 1
+    if s["measured"]:
+        a = s["accuracy"]
+        assert a["center_err_mm"]["max"] < 1.0 and a["length_err_mm"]["max"] < 2.0 and a["width_err_mm"]["max"] < 2.0
+        assert a["orientation_err_deg"]["max"] < 1.0 and a["height_err_mm"]["max"] < 0.2
+    assert res["outcomes"][0]["ref"].startswith("sim-1@scan0")
