@@ -977,22 +977,37 @@ class PickCell:
             self._settle(self.current, "placed")
 
 
-def run_demo(out_dir: Path, seed: int = 0) -> Any:
-    """The pickcell's part of ``laserkit demo``: 12 simulated pieces with line faults and gripper
-    slips; writes the event log and the timeline figure."""
+def run_demo(out_dir: Path, seed: int = 0, *, pieces: int = 4) -> Any:
+    """The pickcell's part of ``laserkit demo``: the whole chain on a few simulated pieces — the
+    rendered profiler (laser-sheet frames of the belt rendered as the pieces pass the line ->
+    stripes -> triangulation -> height map -> pieces, :mod:`laserkit.apps.pickcell_profiler`) ->
+    pick pose -> ABB link -> AX-12 gripper, with line faults and gripper slips; writes the event
+    log and the timeline figure. About 4 s of rendering per piece."""
     from laserkit.apps.demo import DemoResult
     from laserkit.apps.pickcell_sim import SimConfig, run_simulation
 
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    res = run_simulation(SimConfig(pieces=12, seed=seed,
+    res = run_simulation(SimConfig(pieces=pieces, seed=seed, sensor="rendered",
                                    faults="drop=0.03,corrupt=0.03,nak=0.03,gripper_fail=0.1,disconnect_every=40"),
                          log_path=out_dir / "events.jsonl", timeline_path=out_dir / "timeline.png")  # fmt: skip
     d = res.to_dict()
     ok = d["lost"] == 0 and d["placed_twice"] == 0 and d["moves_executed_twice"] == 0 and d["truth"]["wrong_piece"] == 0
+    s = d["sensor"]
+    a = s["accuracy"]
     headline = (f"{d['placed']}/{d['pieces']} placed, {len(d['rejected'])} rejected with reasons, lost {d['lost']}, "
-                f"{d['retries']} retries, moves executed twice {d['moves_executed_twice']}")  # fmt: skip
+                f"{d['retries']} retries, moves executed twice {d['moves_executed_twice']}; rendered profiler: "
+                f"{s['frames']} frames, {s['measured']} measured")  # fmt: skip
+    if a.get("n"):
+        headline += (f", max errors centre {a['center_err_mm']['max']:.2f} mm, angle "
+                     f"{a['orientation_err_deg']['max']:.2f} deg, length {a['length_err_mm']['max']:.2f} mm")
     summary = {k: d[k] for k in ("pieces", "placed", "lost", "retries", "moves_executed", "moves_executed_twice",
-                                 "placed_twice", "duration_s")}  # fmt: skip
+                                 "placed_twice", "duration_s", "frozen_s")}  # fmt: skip
     summary["rejected"] = len(d["rejected"])
+    summary["sensor"] = {k: s[k] for k in ("kind", "camera_px", "step_mm", "frames", "measured", "extras",
+                                           "render_s")}  # fmt: skip
+    summary["sensor"]["not_measured"] = len(s["failures"])
+    for key in ("center_err_mm", "orientation_err_deg", "length_err_mm", "width_err_mm", "height_err_mm"):
+        if key in a:
+            summary["sensor"][f"max_{key}"] = a[key]["max"]
     return DemoResult("pickcell", ok, summary, headline, [str(out_dir / "events.jsonl"), str(out_dir / "timeline.png")])
