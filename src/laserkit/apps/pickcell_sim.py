@@ -267,7 +267,8 @@ class SimWorld:
     present time, lies within the jaw clearance ``(L_open - L) / 2`` along the jaw axis and
     ``capture_across_mm`` across it, whose axis is within ``capture_angle_rad`` of the jaws', and
     whose side is reached by the jaws (jaw centre ``H(L)`` below the TCP, between the belt and the
-    piece's top) — with the robot standing still.
+    piece's top) — with the robot standing still. ``L`` is the piece's length, or its width when
+    the jaws lie across its width axis instead (a square piece measured with its axes swapped).
     """
 
     def __init__(
@@ -370,28 +371,32 @@ class SimWorld:
         L_open = g.length_from_angles(angles)
         travel = self._travel(t)
         u = np.array([math.cos(tcp.rz_rad), math.sin(tcp.rz_rad)])
-        best: tuple[float, int] | None = None
+        best: tuple[float, int, float] | None = None
         for pid in sorted(self.on_belt):
             p = self.pieces[pid]
-            if not g.geometry.can_grip(p.length_mm) or p.length_mm >= L_open:
-                continue
             cb = self.layout.belt_to_base(p.center_at(travel))[0]
             d = cb[:2] - np.array([tcp.x_mm, tcp.y_mm])
             along, across = float(d @ u), float(-d[0] * u[1] + d[1] * u[0])
-            heading = self.layout.heading_in_base(p.orientation_rad, tcp.rz_rad)
-            dang = abs(math.remainder(heading - tcp.rz_rad, math.pi))
-            jaw_z = tcp.z_mm - float(g.geometry.height_for_length(p.length_mm)) - cb[2]
-            if (abs(along) <= (L_open - p.length_mm) / 2 and abs(across) <= self.capture_across_mm
-                    and dang <= self.capture_angle_rad and 0.0 < jaw_z < p.height_mm):
-                dist = math.hypot(along, across)
-                if best is None or dist < best[0]:
-                    best = (dist, pid)
-                    rec["offset_mm"] = [along, across]
+            # the jaws close across the piece's length (along its long axis) or, turned by 90 deg,
+            # across its width: a square-ish piece measured with its axes swapped is gripped too
+            for axis, extent in ((p.orientation_rad, p.length_mm), (p.orientation_rad + math.pi / 2, p.width_mm)):
+                if not g.geometry.can_grip(extent) or extent >= L_open:
+                    continue
+                heading = self.layout.heading_in_base(axis, tcp.rz_rad)
+                dang = abs(math.remainder(heading - tcp.rz_rad, math.pi))
+                jaw_z = tcp.z_mm - float(g.geometry.height_for_length(extent)) - cb[2]
+                if (abs(along) <= (L_open - extent) / 2 and abs(across) <= self.capture_across_mm
+                        and dang <= self.capture_angle_rad and 0.0 < jaw_z < p.height_mm):
+                    dist = math.hypot(along, across)
+                    if best is None or dist < best[0]:
+                        best = (dist, pid, extent)
+                        rec["offset_mm"] = [along, across]
+                    break
         if best is None:
             rec["result"] = "nothing between the jaws"
             self.events.append(rec)
             return
-        pid = best[1]
+        pid, extent = best[1], best[2]
         p = self.pieces[pid]
         rec["piece"] = pid
         fail = self.gripper_fail > 0 and self._rng.random() < self.gripper_fail
@@ -400,7 +405,7 @@ class SimWorld:
             rec["result"] = "slipped away as the jaws closed"
             self.events.append(rec)
             return
-        contact = g.servo_angles(g.gamma_for(p.length_mm))
+        contact = g.servo_angles(g.gamma_for(extent))
         if any((c - a) * j.sign >= 0 for c, a, j in zip(contact, angles, g.jaws, strict=True)):
             rec["result"] = "jaws already past the piece"
             self.events.append(rec)
