@@ -33,7 +33,7 @@ from laserkit.apps.pickcell_profiler import (
 from laserkit.apps.pickcell_sensor import MeasuredPiece, PieceSensor, TruePiece
 from laserkit.apps.pickcell_sim import FreezableClock, SimConfig, run_simulation, truth_id
 from laserkit.errors import EstimationError, InputError
-from laserkit.scan.pieces import Piece
+from laserkit.scan.pieces import Piece, wrap_orientation
 from tests.apps.test_pickcell import LOAD_REASONS, assert_invariants, disturbed, placed_unless_disturbed
 
 TOL = {"center_err_mm": 0.6, "length_err_mm": 1.2, "width_err_mm": 1.2, "orientation_err_deg": 1.0,
@@ -173,6 +173,23 @@ def test_books_merged_spurious_outside_and_failed_scans(monkeypatch):
     assert accuracy_summary(prof.records)["n"] == 1 and accuracy_summary([]) == {"n": 0}
 
 
+def test_a_window_that_cannot_be_scanned_reports_its_pieces_as_failures(monkeypatch):
+    a, b = piece(1, 0.0, -40.0, 40.0, 20.0, 10.0, 0.0), piece(2, 0.0, -300.0, 40.0, 20.0, 10.0, 0.0)
+    prof = RenderedProfiler([a, b], RenderedProfilerConfig.quick())
+
+    def broken(self, w):
+        if w.index == 0:
+            raise InputError("frames: expected frames of 320x240 px")
+        return np.zeros((w.frames, 1, 1), np.uint8)
+
+    monkeypatch.setattr(RenderedProfiler, "render_window", broken)
+    monkeypatch.setattr("laserkit.scan.pipeline.scan_pieces", lambda *a, **k: type("R", (), {"pieces": ()})())
+    r = prof.poll(1e4)
+    assert [f.ref for f in r.failures] == ["sim-1@scan0", "sim-2@scan1"] and r.pieces == ()
+    assert r.failures[0].reason == "scan failed: frames: expected frames of 320x240 px"
+    assert prof.reported == [1, 2] and len(prof.records) == 2 and prof.remaining == 0
+
+
 # ------------------------------------------------------------------------------ rendered
 def test_a_rendered_piece_comes_back_at_its_pose_in_the_cell_frame():
     """Cell frame -> scan frame -> rendered frames -> scan_pieces -> cell frame, with the profiler
@@ -292,3 +309,25 @@ def test_an_extra_measurement_is_tried_and_the_run_waits_for_every_true_piece(mo
         assert placed_unless_disturbed(res, o), o
     assert d["sensor"]["extras"] == 1
 
+
+
+def test_a_square_piece_measured_turned_by_90_deg_is_gripped(monkeypatch):
+    """A square has no long axis: the scan may give either. The simulated jaws then close across
+    the piece's width axis, at its width, and the piece is placed (before, 'grip failed')."""
+    sq = piece(1, 20.0, -40.0, 30.0, 30.0, 15.0, 0.3)
+
+    def turned_scan_window(self, w):
+        s = self.spec_of(self._truth[1], w.start_mm)
+        m = rect_piece(s.center_xy_mm, 30.0, 30.0, 15.0, wrap_orientation(0.3 + math.pi / 2), 1)
+        return self._book(w, [m], "the scan found no piece where it passed")
+
+    monkeypatch.setattr(RenderedProfiler, "scan_window", turned_scan_window)
+    res = run_simulation(SimConfig(explicit_pieces=[sq], seed=7, time_scale=0.1, sensor="rendered",
+                                   rendered=RenderedProfilerConfig.quick()))  # fmt: skip
+    d = assert_invariants(res)
+    (rec,) = res.sensor.records
+    assert rec["square"] and abs(rec["orientation_err_deg"]) < 1e-6    # modulo 90 deg for a square
+    assert placed_unless_disturbed(res, d["outcomes"][0]), d["outcomes"][0]
+    held = [e for e in res.world_events if e.get("result", "").startswith("held")]
+    if not disturbed(res):  # (a late arrival under load can also end 'grip failed')
+        assert d["outcomes"][0]["outcome"] == "placed" and len(held) == 1, res.world_events

@@ -78,13 +78,17 @@ import numpy as np
 from numpy.typing import NDArray
 
 from laserkit.apps.pickcell_sensor import MeasuredPiece, ScanFailure, SensorReading, TruePiece
-from laserkit.errors import EstimationError, InputError
+from laserkit.errors import EstimationError, InputError, LaserkitError
 from laserkit.geometry import Pose
 
 __all__ = ["RenderedProfilerConfig", "RenderedProfiler", "ScanWindow", "plan_windows", "accuracy_summary"]
 
 #: Encoder resolution of the simulated belt (``SimulatedConveyor.mm_per_count``), mm.
 ENCODER_COUNT_MM = 0.1
+
+#: A true piece whose length exceeds its width by less than this is square: its orientation
+#: error is counted modulo 90 deg in the records (``make_pieces`` clamps the width to the length).
+SQUARE_MM = 1.0
 
 
 @dataclass(frozen=True)
@@ -289,7 +293,8 @@ class RenderedProfiler:
         One per true piece reported and per extra measurement: ``id`` (None for extras),
         ``window``, ``outcome`` (``measured``, ``failure``, ``extra``), ``reason``, and for
         measured pieces the truth and the errors (``center_err_mm``, ``dx_mm``, ``dy_mm``,
-        ``orientation_err_deg``, ``length_err_mm``, ``width_err_mm``, ``height_err_mm``).
+        ``orientation_err_deg`` — modulo 90 deg for a ``square`` piece —, ``length_err_mm``,
+        ``width_err_mm``, ``height_err_mm``).
     extras : int
         Measurements reported that belong to no true piece.
     """
@@ -337,7 +342,9 @@ class RenderedProfiler:
         """Pieces and failures of every window completed by encoder reading ``encoder_mm``.
 
         A window is complete once the encoder has passed its last frame by ``report_lag_mm``;
-        it is rendered and scanned then (inside ``freeze()``).
+        it is rendered and scanned then (inside ``freeze()``). A window whose rendering or scan
+        raises a :class:`~laserkit.errors.LaserkitError` reports each of its pieces as a
+        :class:`ScanFailure` ("scan failed: ...").
         """
         try:
             e_now = float(encoder_mm)
@@ -353,7 +360,10 @@ class RenderedProfiler:
             self._next += 1
             t0 = time.perf_counter()
             with self._freeze():
-                ps, fs = self.scan_window(w)
+                try:
+                    ps, fs = self.scan_window(w)
+                except LaserkitError as exc:  # the window's pieces are reported all the same
+                    ps, fs = self._book(w, [], f"scan failed: {exc}")
             self.stats.frozen_s += time.perf_counter() - t0
             pieces += ps
             failures += fs
@@ -411,7 +421,12 @@ class RenderedProfiler:
         return self._book(w, measured, why_none)
 
     def _book(self, w: ScanWindow, measured: list[Any], why_none: str) -> tuple[list[MeasuredPiece], list[ScanFailure]]:
+        """The window's reports from its measured pieces (scan frame); the books (``records``,
+        ``reported``, ``extras``) change only once all of them are made."""
         cfg = self.config
+        records: list[dict[str, Any]] = []
+        reported: list[int] = []
+        extras = 0
         to_belt = cfg.belt_from_scan
         specs = {pid: self.spec_of(self._truth[pid], w.start_mm) for pid in w.ids}
         owner: dict[int, int | None] = {}
@@ -431,7 +446,7 @@ class RenderedProfiler:
             center_belt = to_belt.apply([*s.center_xy_mm, s.height_mm / 2])[0]
             ref = f"sim-{pid}"
             rec: dict[str, Any] = {"id": pid, "window": w.index, "truth": truth}
-            self.reported.append(pid)
+            reported.append(pid)
             if not mine:
                 corners = s.corners_xy()
                 if corners[:, 0].max() < x_lo or corners[:, 0].min() > x_hi:
@@ -441,7 +456,7 @@ class RenderedProfiler:
                 else:
                     reason = why_none
                 failures.append(ScanFailure(w.start_mm, reason, center_belt, f"{ref}@scan{w.index}"))
-                self.records.append({**rec, "outcome": "failure", "reason": reason})
+                records.append({**rec, "outcome": "failure", "reason": reason})
                 continue
             mine.sort(key=lambda j: -measured[j].area_mm2)
             for j in mine[1:]:
@@ -451,21 +466,25 @@ class RenderedProfiler:
             if m.at_border:
                 reason = "not seen whole: cut by the side of the profiler's view (at_border)"
                 failures.append(ScanFailure(w.start_mm, reason, to_belt.apply(m.center_mm)[0], mref))
-                self.records.append({**rec, "outcome": "failure", "reason": reason})
+                records.append({**rec, "outcome": "failure", "reason": reason})
                 continue
             pieces.append(MeasuredPiece.from_piece(self.to_belt(m), w.start_mm, mref))
             d = np.asarray(m.center_mm[:2]) - np.asarray(s.center_xy_mm)
-            self.records.append({
-                **rec, "outcome": "measured", "reason": "", "ref": mref,
+            dang = _angle_diff_deg(m.orientation_rad, math.radians(truth["orientation_deg"]))
+            square = truth["length_mm"] - truth["width_mm"] < SQUARE_MM
+            if square:  # no long axis: the orientation is defined modulo 90 deg
+                dang = (dang + 45.0) % 90.0 - 45.0
+            records.append({
+                **rec, "outcome": "measured", "reason": "", "ref": mref, "square": square,
                 "center_err_mm": float(np.hypot(*d)), "dx_mm": float(d[0]), "dy_mm": float(d[1]),
-                "orientation_err_deg": _angle_diff_deg(m.orientation_rad, math.radians(truth["orientation_deg"])),
+                "orientation_err_deg": dang,
                 "length_err_mm": m.length_mm - truth["length_mm"], "width_err_mm": m.width_mm - truth["width_mm"],
                 "height_err_mm": m.height_mm - truth["height_mm"], "occluded_fraction": m.occluded_fraction,
             })  # fmt: skip
         for j, m in enumerate(measured):
             if owner[j] is not None:
                 continue
-            self.extras += 1
+            extras += 1
             ref = f"extra@scan{w.index}.{m.label}"
             c = to_belt.apply(m.center_mm)[0]
             rec = {"id": None, "window": w.index, "ref": ref, "center_mm": c.tolist(), "length_mm": m.length_mm,
@@ -473,10 +492,13 @@ class RenderedProfiler:
             if m.at_border:
                 reason = "extra measurement cut by the side of the profiler's view (at_border)"
                 failures.append(ScanFailure(w.start_mm, reason, c, ref))
-                self.records.append({**rec, "outcome": "extra", "reason": reason})
+                records.append({**rec, "outcome": "extra", "reason": reason})
             else:
                 pieces.append(MeasuredPiece.from_piece(self.to_belt(m), w.start_mm, ref))
-                self.records.append({**rec, "outcome": "extra", "reason": "reported as a piece (no true piece there)"})
+                records.append({**rec, "outcome": "extra", "reason": "reported as a piece (no true piece there)"})
+        self.records += records
+        self.reported += reported
+        self.extras += extras
         return pieces, failures
 
     def summary(self) -> dict[str, Any]:
