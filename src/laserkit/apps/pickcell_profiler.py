@@ -219,7 +219,7 @@ class ScanWindow:
     @property
     def travel_mm(self) -> NDArray[np.float64]:
         """Travel of each frame since frame 0, shape (frames,), mm."""
-        return np.arange(self.frames) * self.step_mm
+        return np.arange(self.frames, dtype=np.float64) * self.step_mm
 
 
 def _lead_trail(p: TruePiece, laser_y_mm: float) -> tuple[float, float]:
@@ -392,10 +392,10 @@ class RenderedProfiler:
         from laserkit.sim.conveyor import render_scan_frames
 
         lo, hi = w.start_mm - 300.0, w.end_mm + 300.0
-        near = [p for p in self._truth.values()
-                if _lead_trail(p, self.config.laser_y_mm)[1] >= lo and _lead_trail(p, self.config.laser_y_mm)[0] <= hi]
-        specs = [self.spec_of(p, w.start_mm) for p in near]
-        return render_scan_frames(self.rig, specs, w.travel_mm, seed=self.seed * 1000 + w.index)
+        spans = {pid: _lead_trail(p, self.config.laser_y_mm) for pid, p in self._truth.items()}
+        specs = [self.spec_of(p, w.start_mm) for pid, p in self._truth.items()
+                 if spans[pid][1] >= lo and spans[pid][0] <= hi]  # fmt: skip
+        return render_scan_frames(self.rig, specs, w.travel_mm.tolist(), seed=self.seed * 1000 + w.index)
 
     def scan_window(self, w: ScanWindow) -> tuple[list[MeasuredPiece], list[ScanFailure]]:
         """Render, scan and book one window (normally called by :meth:`poll`)."""
