@@ -42,7 +42,7 @@ pieces. A window is rendered and scanned in one batch at the first poll after it
 plus ``report_lag_mm`` (the real pipeline's latency: ~0.5 ms of CPU per frame, docs/scan.md),
 and each of its pieces is reported then, once.
 
-Time: rendering a frame costs 10-30 ms of CPU, which a real camera does not. In the simulated cell
+Time: rendering a frame costs 20-40 ms of CPU (full camera), which a real camera does not. In the simulated cell
 ``run_simulation`` freezes the simulated world (robot, servos, belt: one clock) while the
 profiler renders and scans (``freeze``), as if the profiler ran on its own hardware in real time.
 
