@@ -23,6 +23,7 @@ its standard deviation predicted from the image noise.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cache
 
 import numpy as np
 from numpy.typing import NDArray
@@ -408,46 +409,384 @@ def synthesize_template(radius_px: float = 2.0, size: int | None = None) -> NDAr
     return np.exp(-((xx - c) ** 2 + (yy - c) ** 2) / (2 * radius_px**2)).astype(np.float32)
 
 
-def _hsv_masks(image: NDArray, colors: tuple[str, ...], s_min: int, v_min: int) -> dict[str, NDArray]:
+# ---------------------------------------------------------------------------------- HSV and template
+# The published tracking detectors, made robust for a white board under changing light:
+#
+# * Both look for the dot in a *colour-contrast* map whose channel weights are orthogonal to
+#   white light (so the board, its shading and its glare cancel at every brightness) and to
+#   the other laser colour (so the robot's own red dot, even on top of the green one, neither
+#   makes a candidate nor pulls the centre): ``w = white x rgb(other laser)``. For green that is
+#   about ``G - B``; the colour excess ``G - (R + B) / 2`` would see a nearby red dot as a deep
+#   hole and shift the centre away from it.
+# * HSV thresholds adapt to the image: saturation and value must stand out from the image's own
+#   statistics (a white board is dim grey in dim light and near white in bright light, where a
+#   fixed ``S > 80`` misses the dot); the green hue window reaches yellow because a red dot on
+#   top of a green one makes yellow pixels.
+# * Template matching (TM_CCOEFF_NORMED) searches a 2x area-downsampled contrast map first, then
+#   scores each candidate with the full-resolution template; both stages refuse windows without
+#   contrast above the noise, where the normalised score is undefined.
+
+#: RGB response to each laser colour, normalised to its main channel: a typical CMOS sensor behind
+#: an IR-cut filter (the simulated sensor's model, ``sim.spectrum``); measure them for another camera.
+LASER_RGB: dict[str, tuple[float, float, float]] = {"red": (1.0, 0.037, 0.0), "green": (0.154, 1.0, 0.078)}
+
+#: OpenCV 8-bit hue windows (0..180). Green reaches yellow (30): red light on a green dot.
+HSV_HUES: dict[str, tuple[tuple[int, int], ...]] = {"green": ((25, 95),), "red": ((0, 12), (165, 180))}
+
+_COARSE_MIN_SIDE = 240  # images at least this large are searched at half resolution first
+_MAX_CANDIDATES = 64
+
+
+@cache
+def _weights(color: str) -> tuple[float, float, float]:
+    other = "green" if color == "red" else "red"
+    w = np.cross(np.ones(3), np.asarray(LASER_RGB[other], np.float64))
+    w = w / w[_CH[color]]
+    return float(w[0]), float(w[1]), float(w[2])
+
+
+def contrast_weights(color: str) -> NDArray[np.float64]:
+    """Channel weights (R, G, B) of the colour-contrast map of a laser colour.
+
+    Orthogonal to white light ``(1, 1, 1)`` and to the other laser colour's response
+    (:data:`LASER_RGB`), scaled so that the laser's own channel has weight 1. Green: about
+    ``(-0.04, 1, -0.96)``; red: about ``(1, -0.08, -0.92)``.
+    """
+    if color not in _CH:
+        raise InputError(f"unknown laser colour {color!r}; expected one of {COLOURS}")
+    return np.array(_weights(color))
+
+
+def colour_contrast(image: NDArray, color: str) -> NDArray[np.float32]:
+    """The colour-contrast map ``image @ contrast_weights(color)``, float32 (H, W), signed, DN."""
+    img = _check_rgb(image)
+    return img.astype(np.float32, copy=False) @ contrast_weights(color).astype(np.float32)
+
+
+class _LazyContrast:
+    """The colour-contrast map computed only where it is sliced (windows around candidates)."""
+
+    def __init__(self, img: NDArray, color: str) -> None:
+        self.img = img
+        self.w = contrast_weights(color).astype(np.float32)
+        self.shape = img.shape[:2]
+
+    def __getitem__(self, key: tuple[slice, slice]) -> NDArray[np.float32]:
+        return self.img[key].astype(np.float32) @ self.w
+
+
+def _noise_sparse(cmap: NDArray | _LazyContrast, samples: int = 6_000) -> float:
+    """Robust noise standard deviation of a (mostly background) map from differences of pixels
+    a few px apart: like :func:`_noise_sigma` but on ~6 000 samples instead of ~40 000 and with
+    the differences' median taken as 0 (they are symmetric on a smooth background), one
+    partition instead of two; the MAD of 6 000 differences is still good to about 2 %."""
+    H, W = cmap.shape[:2]
+    step = max(2, int(np.sqrt(H * W / samples)))
+    sub = np.asarray(cmap[0:H:step, 0:W:step], np.float32)
+    d = np.abs(sub[:, 1:] - sub[:, :-1]).ravel()
+    k = d.size // 2
+    mad = float(np.partition(d, k)[k]) if d.size else 0.0
+    return max(1.4826 * mad / np.sqrt(2.0), 0.3)
+
+
+def _shot_factor(weights: NDArray, color: str) -> float:
+    """Photon-noise variance of a map ``weights . RGB`` per DN of laser signal in the map, times
+    the electrons per DN: ``sum_k w_k^2 d_k / (w . d)`` for the laser's response ``d``."""
+    d = np.asarray(LASER_RGB[color], np.float64)
+    return float(np.sum(weights**2 * d) / max(float(weights @ d), 1e-9))
+
+
+def _electrons_per_dn(img: NDArray, color: str, weights: NDArray, noise_dn: float) -> float:
+    """Gain estimated from the background, assuming a linear, shot-noise limited sensor with no
+    black level: ``level / variance`` of the laser's channel (conservative where read noise
+    dominates: the gain comes out low and the spot noise high)."""
+    H, W = img.shape[:2]
+    step = max(1, int(np.sqrt(H * W / 20_000)))
+    level = float(np.median(img[::step, ::step, _CH[color]]))
+    var_channel = noise_dn**2 / float(np.sum(weights**2))
+    return max(level, 1.0) / max(var_channel, 1e-6)
+
+
+def _centre_sigma(cmap: NDArray | _LazyContrast | _LazyExcess, img: NDArray, color: str, u: float, v: float,
+                  radius: float, noise_dn: float, shot_per_dn: float, maxdn: float) -> float:
+    """:func:`refine_centre`'s predicted sigma with the spot's own photon noise added.
+
+    The same linearisation of the weighted-centroid fixed point, with the variance of each pixel
+    ``noise^2 + shot_per_dn * max(w, 0)`` instead of the background's ``noise^2`` alone (bright
+    spots are several times noisier than the board around them); clipped pixels carry no photon
+    noise.
+    """
+    H, W = cmap.shape
+    ri = min(max(8, int(np.ceil(3.0 * radius + 2))), 60)
+    a0, a1 = max(int(round(v)) - ri, 0), min(int(round(v)) + ri + 1, H)
+    b0, b1 = max(int(round(u)) - ri, 0), min(int(round(u)) + ri + 1, W)
+    win = np.asarray(cmap[a0:a1, b0:b1], np.float64)
+    w = win - float(np.median(np.concatenate([win[0], win[-1], win[1:-1, 0], win[1:-1, -1]])))
+    sg = max(radius, 0.8)
+    vv, uu = np.mgrid[a0:a1, b0:b1].astype(np.float64)
+    du2, dv2 = (uu - u) ** 2, (vv - v) ** 2
+    g = np.exp(-(du2 + dv2) / (2 * sg * sg))
+    gw = g * np.maximum(w, -3.0 * noise_dn)
+    var = noise_dn**2 + shot_per_dn * np.maximum(w, 0.0)
+    clipped = img[a0:a1, b0:b1, _CH[color]] >= maxdn
+    var[clipped] = noise_dn**2
+    den_u = float(np.sum(gw * (1.0 - du2 / (sg * sg))))
+    den_v = float(np.sum(gw * (1.0 - dv2 / (sg * sg))))
+    var_u = float(np.sum(g * g * du2 * var)) / max(den_u, 1e-12) ** 2
+    var_v = float(np.sum(g * g * dv2 * var)) / max(den_v, 1e-12) ** 2
+    return float(np.sqrt(0.5 * (var_u + var_v)))
+
+
+def _censored_fit(cmap: NDArray | _LazyContrast, img: NDArray, u0: float, v0: float, radius: float, noise_dn: float,
+                  shot_per_dn: float, maxdn: float, iterations: int = 30) -> tuple[float, float, float]:
+    """Centre of a (partly) saturated spot: an elliptical Gaussian plus a constant fitted to the
+    pixels where no channel is clipped; returns (u, v, sigma_px).
+
+    Clipping makes a flat top with sharp edges, and the weighted centroid of such a sampled shape
+    is biased by the pixel grid (0.03 px on a 4x saturated spot in the simulation, six times its
+    noise); clipped pixels carry no information on the centre other than that they are bright, so
+    they are left out (censored). Any clipped channel counts: a saturated red dot next to a green
+    one no longer cancels in the contrast map. Levenberg-Marquardt on 7 parameters (amplitude,
+    centre, inverse covariance, background) with each pixel weighted by its variance
+    ``noise^2 + shot_per_dn * signal``; ``sigma_px`` comes from the inverse normal matrix.
+    Written out in numpy (a few hundred pixels, a 7x7 system) because ``scipy.optimize`` costs
+    about 3 ms per spot in call overhead.
+
+    Raises
+    ------
+    EstimationError
+        Too few unclipped pixels, or the fit did not converge to a spot near the start.
+    """
+    H, W = cmap.shape
+    ri = min(max(5, int(np.ceil(3.0 * radius + 3))), 30)
+    a0, a1 = max(int(round(v0)) - ri, 0), min(int(round(v0)) + ri + 1, H)
+    b0, b1 = max(int(round(u0)) - ri, 0), min(int(round(u0)) + ri + 1, W)
+    win = np.asarray(cmap[a0:a1, b0:b1], np.float64)
+    keep = ~(img[a0:a1, b0:b1] >= maxdn).any(axis=2)
+    vv, uu = np.mgrid[a0:a1, b0:b1].astype(np.float64)
+    x, y, z = uu[keep], vv[keep], win[keep]
+    if z.size < 12:
+        raise EstimationError(f"saturated spot at ({u0:.1f}, {v0:.1f}): only {z.size} unclipped pixels around it")
+    bg = float(np.median(np.concatenate([win[0], win[-1], win[1:-1, 0], win[1:-1, -1]])))
+    s2 = max(radius, 0.7) ** 2
+    top = float(np.max(win)) - bg
+    p = np.array([max(2.0 * top, 1.0), u0, v0, 1.0 / s2, 0.0, 1.0 / s2, bg])
+    wgt = 1.0 / (noise_dn**2 + shot_per_dn * np.maximum(z - bg, 0.0))
+
+    def model(p: NDArray) -> tuple[NDArray, NDArray]:
+        A, u, v, a11, a12, a22, b = p
+        dx, dy = x - u, y - v
+        e = np.exp(-0.5 * (a11 * dx * dx + 2.0 * a12 * dx * dy + a22 * dy * dy))
+        Ae = A * e
+        J = np.stack([e, Ae * (a11 * dx + a12 * dy), Ae * (a12 * dx + a22 * dy), -0.5 * Ae * dx * dx,
+                      -Ae * dx * dy, -0.5 * Ae * dy * dy, np.ones_like(e)], axis=1)
+        return Ae + b - z, J
+
+    r, J = model(p)
+    cost = float(np.sum(wgt * r * r))
+    lam = 1e-3
+    for _ in range(iterations):
+        JW = J * wgt[:, None]
+        N = JW.T @ J
+        g = JW.T @ r
+        try:
+            step = -np.linalg.solve(N + lam * np.diag(np.diag(N)), g)
+        except np.linalg.LinAlgError:
+            break
+        pn = p + step
+        if pn[0] <= 0 or pn[3] <= 0 or pn[5] <= 0 or pn[3] * pn[5] <= pn[4] ** 2:
+            lam *= 10.0
+            continue
+        rn, Jn = model(pn)
+        cn = float(np.sum(wgt * rn * rn))
+        if cn < cost:
+            done = abs(step[1]) + abs(step[2]) < 1e-5
+            p, r, J, cost, lam = pn, rn, Jn, cn, max(lam / 10.0, 1e-7)
+            if done:
+                break
+        else:
+            lam *= 10.0
+            if lam > 1e6:
+                break
+    if abs(p[1] - u0) > 2.0 or abs(p[2] - v0) > 2.0:
+        raise EstimationError(f"saturated spot at ({u0:.1f}, {v0:.1f}): the fit moved {abs(p[1] - u0):.1f}, "
+                              f"{abs(p[2] - v0):.1f} px away")
+    N = (J * wgt[:, None]).T @ J
+    try:
+        cov = np.linalg.inv(N)
+    except np.linalg.LinAlgError:
+        raise EstimationError(f"saturated spot at ({u0:.1f}, {v0:.1f}): degenerate fit") from None
+    var = 0.5 * (cov[1, 1] + cov[2, 2])
+    if not (np.isfinite(var) and var > 0):
+        raise EstimationError(f"saturated spot at ({u0:.1f}, {v0:.1f}): degenerate fit")
+    return float(p[1]), float(p[2]), float(np.sqrt(var))
+
+
+def _median_u8(x: NDArray[np.uint8]) -> float:
+    """Median of uint8 values from their histogram (O(n), no sort)."""
+    c = np.cumsum(np.bincount(x.ravel(), minlength=256))
+    return float(np.searchsorted(c, (c[-1] + 1) // 2))
+
+
+def hsv_thresholds(image: NDArray) -> tuple[int, int]:
+    """Adaptive (min saturation, min value) for the HSV detector, 8-bit HSV units.
+
+    From a strided sample of the image: saturation must exceed the background's median by 6
+    robust standard deviations (at least 20, at most 150: noise makes dim grey pixels look
+    saturated), value its median by 6 standard deviations of the pixel noise (at least 10 DN).
+    """
     import cv2
 
-    img8 = image if image.dtype == np.uint8 else np.clip(image / _max_dn(image) * 255, 0, 255).astype(np.uint8)
+    img = _check_rgb(image)
+    img8 = img if img.dtype == np.uint8 else np.clip(img / _max_dn(img) * 255, 0, 255).astype(np.uint8)
+    H, W = img8.shape[:2]
+    step = max(1, int(np.sqrt(H * W / 20_000)))
+    hsv = cv2.cvtColor(np.ascontiguousarray(img8[::step, ::step]), cv2.COLOR_RGB2HSV)
+    sat, val = hsv[:, :, 1], hsv[:, :, 2]
+    s_med = _median_u8(sat)
+    s_sd = 1.4826 * _median_u8(np.abs(sat.astype(np.int16) - int(s_med)).astype(np.uint8))
+    v_med = _median_u8(val)
+    d = np.abs(val[:, 1:].astype(np.int16) - val[:, :-1]).astype(np.uint8)
+    v_noise = 1.4826 * _median_u8(d) / np.sqrt(2.0)
+    s_min = int(np.clip(np.ceil(s_med + 6.0 * max(s_sd, 1.0)), 20, 150))
+    v_min = int(np.clip(np.ceil(v_med + max(6.0 * v_noise, 10.0)), 10, 250))
+    return s_min, v_min
+
+
+def _hsv_candidates(img: NDArray, color: str, cmap: _LazyContrast, s_min: int, v_min: int
+                    ) -> list[tuple[int, int]]:
+    """Peaks of the contrast map inside the blobs of the HSV mask, as (v, u).
+
+    Blobs are the connected components of the mask any-pooled 4x (labelling the full-size mask
+    costs 2 ms; pixels of one spot are never more than 4 px apart); each blob's peak is taken at
+    full resolution among its mask pixels.
+    """
+    import cv2
+
+    img8 = img if img.dtype == np.uint8 else np.clip(img / _max_dn(img) * 255, 0, 255).astype(np.uint8)
     hsv = cv2.cvtColor(img8, cv2.COLOR_RGB2HSV)
-    out = {}
-    for c in colors:
-        if c == "red":  # hue wraps at 0/180 in OpenCV's 8-bit HSV
-            m = cv2.inRange(hsv, (0, s_min, v_min), (10, 255, 255)) | cv2.inRange(hsv, (170, s_min, v_min),
-                                                                                  (180, 255, 255))
-        else:
-            m = cv2.inRange(hsv, (45, s_min, v_min), (85, 255, 255))
-        out[c] = m
+    mask = None
+    for h0, h1 in HSV_HUES[color]:
+        m = cv2.inRange(hsv, (h0, s_min, v_min), (h1, 255, 255))
+        mask = m if mask is None else cv2.bitwise_or(mask, m)
+    H, W = mask.shape
+    pool = 4 if min(H, W) >= 64 else 1
+    small = cv2.resize(mask, (W // pool, H // pool), interpolation=cv2.INTER_AREA) if pool > 1 else mask
+    n, _, stats, _ = cv2.connectedComponentsWithStats((small > 0).astype(np.uint8), connectivity=8)
+    order = (np.argsort(-stats[1:, cv2.CC_STAT_AREA])[:_MAX_CANDIDATES] + 1) if n > 1 else []
+    out = []
+    for k in order:
+        x, y, w, h = (int(v) for v in stats[k, :4])
+        y0, y1, x0, x1 = y * pool, min((y + h + 1) * pool, H), x * pool, min((x + w + 1) * pool, W)
+        sub = np.where(mask[y0:y1, x0:x1] > 0, cmap[y0:y1, x0:x1], -np.inf)
+        j, i = np.unravel_index(int(np.argmax(sub)), sub.shape)
+        if np.isfinite(sub[j, i]):
+            out.append((y0 + j, x0 + i))
     return out
 
 
-def _template_peaks(excess: NDArray[np.float32], template: NDArray, min_score: float, noise: float
-                    ) -> list[tuple[int, int, float]]:
-    import cv2
-
+def _check_template(template: NDArray) -> NDArray[np.float32]:
     t = np.asarray(template, np.float32)
     if t.ndim != 2 or min(t.shape) < 3:
         raise InputError(f"template must be a 2D array of at least 3x3, got shape {t.shape}")
+    if not np.all(np.isfinite(t)):
+        raise InputError("template holds NaN or infinite values")
     if float(t.std()) < 1e-6 * max(float(np.abs(t).max()), 1e-12):
         # TM_CCOEFF_NORMED divides by the template's deviation: a flat template scores 1.0
         # everywhere, which would report a spot at every pixel.
         raise InputError("template is flat (zero variance): TM_CCOEFF_NORMED is undefined for it")
-    score = cv2.matchTemplate(excess, t, cv2.TM_CCOEFF_NORMED)
-    # Flat image windows have an undefined score too (OpenCV returns 1 or large values there):
-    # keep only windows whose local deviation is above the noise.
-    k = t.shape
-    mean = cv2.blur(excess, (k[1], k[0]), borderType=cv2.BORDER_REPLICATE)
-    sq = cv2.blur(excess * excess, (k[1], k[0]), borderType=cv2.BORDER_REPLICATE)
-    dev = np.sqrt(np.maximum(sq - mean * mean, 0))
-    oy, ox = k[0] // 2, k[1] // 2
-    dev = dev[oy : oy + score.shape[0], ox : ox + score.shape[1]]
-    score = np.where(dev > 2.0 * noise, np.clip(score, -1, 1), 0.0).astype(np.float32)
-    dil = cv2.dilate(score, np.ones((k[0], k[1]), np.uint8))
-    peaks = np.argwhere((score >= dil) & (score > min_score))
-    return [(int(j + oy), int(i + ox), float(score[j, i])) for j, i in peaks]
+    return t
+
+
+def _matched_filter(m: NDArray[np.float32], t: NDArray[np.float32]) -> NDArray[np.float32]:
+    """The numerator of TM_CCOEFF_NORMED at every pixel (centred, same size): the correlation of
+    ``m`` with the zero-mean template, ``sum (t - mean t) m``.
+
+    A Gaussian template is separable, so this is a separable filter minus the template mean
+    times a box sum (two cheap passes; ``cv2.matchTemplate`` correlates through a DFT and costs
+    about 8 ms on a 640x480 float map, single-threaded); other templates go through
+    ``cv2.filter2D`` with ``t - mean t``.
+    """
+    import cv2
+
+    n0, n1 = t.shape
+    u, sv, vt = np.linalg.svd(t.astype(np.float64))
+    t_mean = float(t.mean())
+    if sv.size > 1 and sv[1] <= 1e-6 * sv[0]:
+        ky = (u[:, 0] * np.sqrt(sv[0])).astype(np.float32).reshape(-1, 1)
+        kx = (vt[0] * np.sqrt(sv[0])).astype(np.float32).reshape(-1, 1)
+        corr = cv2.sepFilter2D(m, cv2.CV_32F, kx, ky, borderType=cv2.BORDER_REPLICATE)
+        box = cv2.boxFilter(m, cv2.CV_32F, (n1, n0), normalize=False, borderType=cv2.BORDER_REPLICATE)
+        return cv2.scaleAdd(box, -t_mean, corr)
+    return cv2.filter2D(m, cv2.CV_32F, (t - np.float32(t_mean)).astype(np.float32), borderType=cv2.BORDER_REPLICATE)
+
+
+def _template_candidates(img: NDArray, color: str, cmap: _LazyContrast, noise: float, template: NDArray | None,
+                         radius_px: float, min_score: float, threshold_sigma: float
+                         ) -> list[tuple[int, int, float]]:
+    """Template matches above ``min_score``, as full-resolution (v, u, TM_CCOEFF_NORMED score).
+
+    Two stages. Search: on the 2x area-downsampled contrast map (full resolution below 240 px),
+    the local maxima of the TM_CCOEFF_NORMED numerator (the matched filter of the zero-mean
+    template) that stand ``threshold_sigma`` noise deviations above zero; windows without such
+    contrast are where the normalised score is undefined. Decision: the full-resolution
+    TM_CCOEFF_NORMED score of the template in a small window around each, kept above
+    ``min_score``.
+    """
+    import cv2
+
+    H, W = img.shape[:2]
+    t_full = _check_template(template) if template is not None else synthesize_template(radius_px)
+    f = 2 if min(H, W) >= _COARSE_MIN_SIDE else 1
+    small = cv2.resize(img, (W // f, H // f), interpolation=cv2.INTER_AREA) if f > 1 else img
+    cs = np.ascontiguousarray(colour_contrast(small, color))
+    noise_s = _noise_sparse(cs)
+    if f == 1:
+        ts = t_full
+    elif template is None:
+        ts = synthesize_template(max(radius_px / f, 0.5))
+    else:
+        ts = cv2.resize(t_full, (max(t_full.shape[1] // f, 3), max(t_full.shape[0] // f, 3)),
+                        interpolation=cv2.INTER_AREA)
+        if float(ts.std()) < 1e-6 * max(float(np.abs(ts).max()), 1e-12):
+            ts = t_full  # too small to downsample: search with it as is
+    num = _matched_filter(cs, ts)
+    thr = threshold_sigma * noise_s * float(np.sqrt(np.sum((ts - ts.mean()) ** 2)))
+    is_peak = cv2.bitwise_and(cv2.compare(num, cv2.dilate(num, np.ones((3, 3), np.uint8)), cv2.CMP_GE),
+                              cv2.compare(num, float(thr), cv2.CMP_GT))
+    nz = cv2.findNonZero(is_peak)
+    peaks = np.zeros((0, 2), np.intp) if nz is None else nz.reshape(-1, 2)[:, ::-1]
+    if len(peaks) > _MAX_CANDIDATES:
+        peaks = peaks[np.argsort(-num[peaks[:, 0], peaks[:, 1]])[:_MAX_CANDIDATES]]
+    # A saturated spot is wider than the template and, on a bright background where every channel
+    # clips in its core, a ring in the contrast map: synthesised templates are also tried at twice
+    # and three times the radius and the best score counts.
+    temps = [t_full] if template is not None else [synthesize_template(radius_px * k) for k in (1.0, 2.0, 3.0)]
+    big = max(t.shape[0] for t in temps)
+    m = f + 1  # search margin at full resolution, px
+    out = []
+    for j, i in peaks:
+        vc, uc = int(f * j + (f - 1) / 2 + 0.5), int(f * i + (f - 1) / 2 + 0.5)
+        best, at = -1.0, (0, 0)
+        for t in temps:
+            th, tw = t.shape
+            y0, x0 = vc - m - th // 2, uc - m - tw // 2
+            y1, x1 = y0 + th + 2 * m, x0 + tw + 2 * m
+            if y0 < 0 or x0 < 0 or y1 > H or x1 > W:
+                if t.shape[0] < big or len(temps) == 1:
+                    break  # too close to the border for the template (refine would refuse it too)
+                continue
+            win = np.ascontiguousarray(cmap[y0:y1, x0:x1])
+            _, sc, _, (bi, bj) = cv2.minMaxLoc(cv2.matchTemplate(win, t, cv2.TM_CCOEFF_NORMED))
+            if float(win[bj : bj + th, bi : bi + tw].std()) <= 1.2 * noise:
+                break  # no contrast at full resolution: the score is undefined
+            if sc > best:
+                best, at = sc, (y0 + bj + th // 2, x0 + bi + tw // 2)
+            if best >= 0.9:
+                break  # a good match at this scale already
+        if best >= min_score:
+            out.append((at[0], at[1], float(min(best, 1.0))))
+    return out
 
 
 def detect_spots(
@@ -460,9 +799,10 @@ def detect_spots(
     template: NDArray | None = None,
     template_radius_px: float = 2.0,
     min_score: float = 0.6,
-    hsv_min_saturation: int = 80,
-    hsv_min_value: int = 80,
+    hsv_min_saturation: int | None = None,
+    hsv_min_value: int | None = None,
     max_spots: int | None = None,
+    electrons_per_dn: float | str | None = None,
 ) -> SpotResult:
     """Find laser spots in an RGB image.
 
@@ -479,13 +819,29 @@ def detect_spots(
     params : SpotParams
         Thresholds and rejection rules.
     template : ndarray, optional
-        For ``method="template"``: a spot template (2D, in colour-excess units or any scale);
-        synthesised from ``template_radius_px`` when not given.
+        For ``method="template"``: a spot template (2D, at least 3x3, not flat; any scale: the
+        score is normalised), matched against the colour-contrast map; synthesised as a Gaussian
+        of ``template_radius_px`` when not given.
+    template_radius_px : float
+        Gaussian sigma of the synthesised template, px (about the spot's own).
     min_score : float
-        Minimum TM_CCOEFF_NORMED score for ``method="template"``.
+        Minimum TM_CCOEFF_NORMED score for ``method="template"`` (the score is the confidence).
+    hsv_min_saturation, hsv_min_value : int, optional
+        For ``method="hsv"``: thresholds in 8-bit HSV units; None adapts them to the image
+        (:func:`hsv_thresholds`).
     max_spots : int, optional
         Keep at most this many spots per colour (brightest first); the others are reported as
         rejected ("weaker than the N brightest").
+    electrons_per_dn : float, "auto" or None
+        Sensor gain. When given, ``sigma_px`` of centroid centres includes the spot's own photon
+        noise (bright spots are noisier than the background the noise is measured on); "auto"
+        estimates it from the background level and noise (a linear sensor without black level
+        is assumed). None: background noise only (:func:`refine_centre`'s prediction).
+
+    Notes
+    -----
+    ``hsv`` and ``template`` measure on the colour-contrast map (:func:`colour_contrast`, white
+    light and the other laser colour cancel), ``excess`` on the colour excess.
 
     Returns
     -------
@@ -503,12 +859,19 @@ def detect_spots(
         raise InputError(f"unknown spot detection method {method!r} (excess, hsv, template)")
     if centre not in ("centroid", "gaussian"):
         raise InputError(f"unknown centre estimator {centre!r} (centroid, gaussian)")
+    if isinstance(electrons_per_dn, str) and electrons_per_dn != "auto":
+        raise InputError(f"electrons_per_dn: expected a number > 0, 'auto' or None, got {electrons_per_dn!r}")
+    if isinstance(electrons_per_dn, (int, float)) and not (np.isfinite(electrons_per_dn) and electrons_per_dn > 0):
+        raise InputError(f"electrons_per_dn must be > 0, got {electrons_per_dn}")
     maxdn = _max_dn(img)
     fast = img.dtype == np.uint8 and method == "excess"
-    excess: dict[str, NDArray | _LazyExcess] = (
-        {c: _LazyExcess(img, c) for c in colors} if fast else {c: colour_excess(img, c) for c in colors}
-    )
-    noise = {c: _noise_sigma(excess[c]) for c in colors}
+    excess: dict[str, NDArray | _LazyExcess | _LazyContrast]
+    if method == "excess":
+        excess = {c: _LazyExcess(img, c) for c in colors} if fast else {c: colour_excess(img, c) for c in colors}
+    else:
+        excess = {c: _LazyContrast(img, c) for c in colors}
+    noise = {c: _noise_sigma(excess[c]) if method == "excess" else _noise_sparse(excess[c])  # type: ignore[arg-type]
+             for c in colors}
     H, W = img.shape[:2]
     spots: list[Spot] = []
     rejected: list[Rejection] = []
@@ -527,18 +890,25 @@ def detect_spots(
             thr = max(p.threshold_sigma * sums_sigma, 3.0 * p.min_peak_dn)
             cands += [(c, v, u, None) for v, u in _candidates(dmap, thr, pool)]
     elif method == "hsv":
-        masks = _hsv_masks(img, colors, hsv_min_saturation, hsv_min_value)
+        if hsv_min_saturation is None or hsv_min_value is None:
+            s_auto, v_auto = hsv_thresholds(img)
+        s_min = s_auto if hsv_min_saturation is None else int(hsv_min_saturation)
+        v_min = v_auto if hsv_min_value is None else int(hsv_min_value)
         for c in colors:
-            n, labels, stats, cent = cv2.connectedComponentsWithStats(masks[c], connectivity=8)
-            for k in range(1, n):
-                x, y, w, h, _ = stats[k]
-                sub = np.where(labels[y : y + h, x : x + w] == k, excess[c][y : y + h, x : x + w], -np.inf)
-                j, i = np.unravel_index(int(np.argmax(sub)), sub.shape)
-                cands.append((c, y + j, x + i, None))
+            cands += [(c, v, u, None) for v, u in _hsv_candidates(img, c, excess[c], s_min, v_min)]  # type: ignore[arg-type]
     else:
-        t = template if template is not None else synthesize_template(template_radius_px)
+        if template is not None:
+            _check_template(template)
         for c in colors:
-            cands += [(c, v, u, sc) for v, u, sc in _template_peaks(excess[c], t, min_score, noise[c])]
+            cands += [(c, v, u, sc) for v, u, sc in _template_candidates(
+                img, c, excess[c], noise[c], template, template_radius_px, min_score, p.threshold_sigma)]  # type: ignore[arg-type]
+    shot: dict[str, float] = {}
+    if electrons_per_dn is not None:
+        for c in colors:
+            wts = contrast_weights(c) if method != "excess" else np.where(np.arange(3) == _CH[c], 1.0, -0.5)
+            gain = (_electrons_per_dn(img, c, wts, noise[c]) if electrons_per_dn == "auto"
+                    else float(electrons_per_dn))
+            shot[c] = _shot_factor(wts, c) / gain
 
     seen: list[tuple[str, float, float]] = []
     for c, v0, u0, score in cands:
@@ -573,12 +943,25 @@ def detect_spots(
             continue
         if centre == "gaussian":
             try:
-                u, v, sig = _gaussian_fit(ex, u, v, radius)
+                u, v, sig = _gaussian_fit(ex, u, v, radius)  # type: ignore[arg-type]
             except EstimationError as exc:
                 rejected.append(Rejection(u, v, c, str(exc)))
                 continue
+        elif method != "excess" and saturated:
+            try:
+                u, v, sig = _censored_fit(ex, img, u, v, radius, noise[c], shot.get(c, 0.0), maxdn)
+            except EstimationError:
+                pass  # keep the weighted centroid (and its sigma) rather than lose the spot
+        elif c in shot:
+            sig = _centre_sigma(ex, img, c, u, v, radius, noise[c], shot[c], maxdn)
         if score is not None:
             conf = float(np.clip(score, 0.0, 1.0))
+        elif method == "hsv":
+            # Small spots have few pixels above half maximum, so their measured elongation is
+            # coarse (two pixels side by side read 2.0): only the approach to the streak limit
+            # lowers the confidence.
+            shape = np.clip((p.max_elongation - elong) / max(p.max_elongation - 1.0, 1e-9) * 2.0, 0.0, 1.0)
+            conf = float(np.clip(1.0 - np.exp(-snr / 10.0), 0, 1) * shape)
         else:
             conf = float(np.clip(1.0 - np.exp(-snr / 10.0), 0, 1) * np.clip(2.0 - elong, 0.0, 1.0) ** 0.5)
         spots.append(Spot(float(u), float(v), c, float(sig), peak, int(np.pi * (2 * radius) ** 2), radius,
