@@ -1,0 +1,401 @@
+"""Two-view (stereo) triangulation of points seen by a calibrated rig, with their uncertainty.
+
+Conventions: pixels ``(u, v)`` as measured (distorted), points in the **left camera frame** (mm),
+the rig's ``right_from_left`` (``p_right = R p_left + T_mm``, :class:`~laserkit.camera.stereo.StereoRig`).
+
+Method (``method="optimal"``, the default): the maximum-likelihood point under Gaussian pixel
+noise of standard deviation ``sigma_left_px`` / ``sigma_right_px``: the point that minimises the
+weighted reprojection error in *both* images, through the cameras' distortion,
+
+    min_X  |proj_l(X) - u_l|^2 / s_l^2  +  |proj_r(R X + T) - u_r|^2 / s_r^2,
+
+by Gauss-Newton from the linear (DLT) solution, vectorised over N points (3x3 normal equations
+per point; it converges in 2-3 steps). Why this and not the alternatives:
+
+* ``cv2.triangulatePoints`` (DLT, ``method="dlt"``: on undistorted pixels, as OpenCV expects)
+  minimises an algebraic error, not a geometric one: unbiased only without noise, and it
+  weights the two images by their (arbitrary) homogeneous scale.
+* The midpoint of the two rays (``method="midpoint"``) minimises 3D distances, which weigh the
+  farther camera's pixel error more; it is the worst of the three on noisy data.
+* Hartley-Sturm's optimal correction (``cv2.correctMatches``) is the same maximum-likelihood
+  estimate for *undistorted* pixels with equal noise in both images; Gauss-Newton in distorted
+  pixels also handles lens distortion (the noise is isotropic in the measured image, not in
+  the undistorted one) and different noise in the two images, and its last Jacobian gives the
+  covariance for free.
+
+Uncertainty: first order, ``Cov(X) = (J^T W J)^-1`` with ``J = d(u_l, v_l, u_r, v_r)/dX`` (4x3)
+and ``W = diag(1/s_l^2, 1/s_l^2, 1/s_r^2, 1/s_r^2)``; this is ``J+ Sigma_px J+^T`` for the
+weighted pseudo-inverse ``J+`` (pixels -> 3D). For a rectified rig the depth standard deviation
+is ``Z^2 / (f b) * sqrt(s_l^2 + s_r^2)`` (``b`` baseline, ``f`` focal length in px).
+
+Consistency: before triangulating, each pair's symmetric distance to the epipolar line
+(:func:`~laserkit.camera.stereo.epipolar_distances`, px) is compared with ``max_epipolar_px``:
+beyond it the two pixels are not images of the same point ("not the same dot").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from laserkit.camera.model import CameraModel
+from laserkit.camera.stereo import StereoRig
+from laserkit.errors import EstimationError, InputError
+from laserkit.geometry import as_points, closest_points_between_lines
+
+__all__ = [
+    "Triangulation",
+    "triangulate",
+    "TRIANGULATION_METHODS",
+    "DEFAULT_MAX_EPIPOLAR_PX",
+]
+
+TRIANGULATION_METHODS = ("optimal", "dlt", "midpoint")
+#: Default epipolar gate, px: well above dot centring noise (< 0.3 px) plus the epipolar error
+#: of a good stereo calibration (0.1-0.5 px), far below the distance to another spot.
+DEFAULT_MAX_EPIPOLAR_PX = 2.0
+_GN_ITERS = 10
+_GN_TOL_MM = 1e-5
+
+
+@dataclass(frozen=True, eq=False)
+class Triangulation:
+    """Triangulated points and their quality, N points.
+
+    Attributes
+    ----------
+    points_mm : ndarray, shape (N, 3)
+        mm, left camera frame.
+    left_px, right_px : ndarray, shape (N, 2)
+        The measured pixels (distorted), px.
+    left_reprojected_px, right_reprojected_px : ndarray, shape (N, 2)
+        Projections of ``points_mm`` into each image (with distortion), px.
+    reprojection_error_px : ndarray, shape (N, 2)
+        Distance between measured and reprojected pixel in the left and the right image, px.
+    epipolar_distance_px : ndarray, shape (N,)
+        Symmetric distance of the measured pixels to their epipolar lines, px.
+    covariance_mm2 : ndarray, shape (N, 3, 3)
+        First-order covariance of each point from the pixel noise, mm^2, left camera frame.
+    sigma_px : ndarray, shape (N, 2)
+        Pixel noise standard deviation assumed in the left and right image, px.
+    consistent : ndarray of bool, shape (N,)
+        ``epipolar_distance_px <= max_epipolar_px``.
+    method : str
+    max_epipolar_px : float
+    """
+
+    points_mm: NDArray[np.float64]
+    left_px: NDArray[np.float64]
+    right_px: NDArray[np.float64]
+    left_reprojected_px: NDArray[np.float64]
+    right_reprojected_px: NDArray[np.float64]
+    reprojection_error_px: NDArray[np.float64]
+    epipolar_distance_px: NDArray[np.float64]
+    covariance_mm2: NDArray[np.float64]
+    sigma_px: NDArray[np.float64]
+    consistent: NDArray[np.bool_]
+    method: str
+    max_epipolar_px: float
+
+    def __len__(self) -> int:
+        return int(self.points_mm.shape[0])
+
+    @property
+    def std_mm(self) -> NDArray[np.float64]:
+        """Standard deviation of x, y, z (left camera frame), shape (N, 3), mm."""
+        return np.sqrt(np.einsum("nii->ni", self.covariance_mm2))
+
+    @property
+    def depth_std_mm(self) -> NDArray[np.float64]:
+        """Standard deviation of z (depth along the left optical axis), shape (N,), mm."""
+        return np.sqrt(self.covariance_mm2[:, 2, 2])
+
+    @property
+    def position_std_mm(self) -> NDArray[np.float64]:
+        """``sqrt(trace(Cov))``: the RMS 3D error to expect, shape (N,), mm."""
+        return np.sqrt(np.einsum("nii->n", self.covariance_mm2))
+
+    @property
+    def rms_reprojection_error_px(self) -> NDArray[np.float64]:
+        """RMS of the two images' reprojection distances, shape (N,), px."""
+        return np.sqrt(np.mean(self.reprojection_error_px**2, axis=1))
+
+    def to_dict(self, index: int = 0) -> dict[str, Any]:
+        """One point as a JSON-ready mapping (units in the key names; left camera frame)."""
+        if not 0 <= index < len(self):
+            raise InputError(f"Triangulation.to_dict: index {index} out of range for {len(self)} point(s)")
+        i = index
+        return {
+            "point_mm": [float(v) for v in self.points_mm[i]],
+            "left_px": [float(v) for v in self.left_px[i]],
+            "right_px": [float(v) for v in self.right_px[i]],
+            "reprojection_error_px": float(self.rms_reprojection_error_px[i]),
+            "reprojection_error_left_px": float(self.reprojection_error_px[i, 0]),
+            "reprojection_error_right_px": float(self.reprojection_error_px[i, 1]),
+            "epipolar_distance_px": float(self.epipolar_distance_px[i]),
+            "std_mm": [float(v) for v in self.std_mm[i]],
+            "position_std_mm": float(self.position_std_mm[i]),
+            "covariance_mm2": [[float(v) for v in row] for row in self.covariance_mm2[i]],
+            "sigma_px": [float(v) for v in self.sigma_px[i]],
+            "range_mm": float(np.linalg.norm(self.points_mm[i])),
+            "method": self.method,
+        }
+
+
+def _sigmas(value: ArrayLike, n: int, name: str) -> NDArray[np.float64]:
+    a = np.asarray(value, dtype=np.float64)
+    if a.ndim == 0:
+        a = np.full(n, float(a))
+    elif a.shape != (n,):
+        raise InputError(f"{name}: expected a scalar or shape ({n},), got {a.shape}")
+    if not np.all(np.isfinite(a)) or np.any(a <= 0):
+        raise InputError(f"{name}: pixel noise must be finite and > 0, got {a}")
+    return a
+
+
+def _params(*cams: CameraModel) -> NDArray[np.float64]:
+    """(fx, fy, cx, cy, k1, k2, p1, p2, k3) of cameras, shape (len(cams), 9)."""
+    return np.array([[c.fx, c.fy, c.cx, c.cy, *c.dist] for c in cams])
+
+
+def _project_jac(prm: NDArray[np.float64], P: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Pixels (M, 2) and d(u, v)/d(X, Y, Z) (M, 2, 3) of camera-frame points (M, 3), z > 0, with
+    per-point camera parameters ``prm`` (M, 9) or (9,) (:func:`_params`).
+
+    The model of :meth:`CameraModel.project_jacobian` (tested equal), written out so that both
+    cameras are evaluated in one pass of array operations: for one dot per frame the cost is
+    the number of numpy calls, not the arithmetic (about 60 us per pass, 0.2 ms for the two
+    calls of ``project_jacobian``).
+    """
+    fx, fy, cx, cy, k1, k2, p1, p2, k3 = prm.T
+    iz = 1.0 / P[:, 2]
+    x, y = P[:, 0] * iz, P[:, 1] * iz
+    xx, yy, xy = x * x, y * y, x * y
+    r2 = xx + yy
+    rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    drad = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
+    uv = np.empty((P.shape[0], 2))
+    uv[:, 0] = fx * (x * rad + 2.0 * p1 * xy + p2 * (r2 + 2.0 * xx)) + cx
+    uv[:, 1] = fy * (y * rad + p1 * (r2 + 2.0 * yy) + 2.0 * p2 * xy) + cy
+    a = rad + 2.0 * xx * drad + 2.0 * p1 * y + 6.0 * p2 * x  # d xd / dx
+    b = 2.0 * xy * drad + 2.0 * p1 * x + 2.0 * p2 * y         # d xd / dy = d yd / dx
+    c = rad + 2.0 * yy * drad + 6.0 * p1 * y + 2.0 * p2 * x   # d yd / dy
+    fxi, fyi = fx * iz, fy * iz
+    J = np.empty((P.shape[0], 2, 3))
+    J[:, 0, 0] = fxi * a
+    J[:, 0, 1] = fxi * b
+    J[:, 0, 2] = -fxi * (a * x + b * y)
+    J[:, 1, 0] = fyi * b
+    J[:, 1, 1] = fyi * c
+    J[:, 1, 2] = -fyi * (b * x + c * y)
+    return uv, J
+
+
+def _project_both(rig: StereoRig, prm: NDArray[np.float64], X: NDArray[np.float64]
+                  ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+    """Pixels and Jacobians (N, 2, 3) of left-frame points in both cameras (z > 0 checked by caller);
+    ``prm`` is :func:`_params` of (left, right) repeated N times each, shape (2N, 9)."""
+    n = X.shape[0]
+    uv, J = _project_jac(prm, np.concatenate([X, X @ rig.R.T + rig.T_mm]))
+    return uv[:n], J[:n], uv[n:], J[n:] @ rig.R  # d(u_r)/dX_left = J_r R
+
+
+def _normalized(rig: StereoRig, prm: NDArray[np.float64], ul: NDArray[np.float64], ur: NDArray[np.float64]
+                ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Undistorted normalised coordinates (N, 2) of the left and right pixels.
+
+    ``cv2.undistortPoints`` with a tight stopping criterion (10 us for one point, against 0.6 ms
+    for :meth:`CameraModel.normalized_from_pixels`' vectorised Newton); its fixed-point iteration
+    can stop short near the corners of strongly distorted images, so the result is checked by
+    distorting it again, and :meth:`CameraModel.normalized_from_pixels` redoes any point off by
+    more than 1e-6 px.
+    """
+    import cv2
+
+    crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 40, 1e-15)
+    out = []
+    for cam, uv in ((rig.left, ul), (rig.right, ur)):
+        out.append(cv2.undistortPoints(np.ascontiguousarray(uv.reshape(-1, 1, 2)), cam.K, cam.dist, None, None,
+                                       criteria=crit).reshape(-1, 2).astype(np.float64))
+    xy = np.concatenate(out)
+    back, _ = _project_jac(prm, np.column_stack([xy, np.ones(len(xy))]))
+    off = ~(np.abs(back - np.concatenate([ul, ur])).max(axis=1) <= 1e-6)
+    if off.any():
+        n = ul.shape[0]
+        for k in np.flatnonzero(off):
+            cam, uv = (rig.left, ul[k]) if k < n else (rig.right, ur[k - n])
+            xy[k] = cam.normalized_from_pixels(uv)[0]
+    return xy[: ul.shape[0]], xy[ul.shape[0]:]
+
+
+def _epipolar_px(rig: StereoRig, xl: NDArray[np.float64], xr: NDArray[np.float64]) -> NDArray[np.float64]:
+    """:func:`~laserkit.camera.stereo.epipolar_distances` from undistorted normalised coordinates.
+
+    The same symmetric distance to the epipolar lines in ideal pixels, written with the essential
+    matrix: with ``F = K_r^-T E K_l^-1`` the algebraic residual ``u_r^T F u_l = x_r^T E x_l`` and
+    the line normals are ``(E x_l)_xy / f_r`` and ``(E^T x_r)_xy / f_l`` (no inverses, and the
+    pixels are undistorted once for both uses).
+    """
+    n = xl.shape[0]
+    hl = np.column_stack([xl, np.ones(n)])
+    hr = np.column_stack([xr, np.ones(n)])
+    E = rig.essential
+    el = hl @ E.T  # E x_l: the line in the right image (normalised coordinates)
+    er = hr @ E    # E^T x_r: the line in the left image
+    res = np.abs(np.sum(el * hr, axis=1))
+    dr = res / np.hypot(el[:, 0] / rig.right.fx, el[:, 1] / rig.right.fy)
+    dl = res / np.hypot(er[:, 0] / rig.left.fx, er[:, 1] / rig.left.fy)
+    return 0.5 * (dr + dl)
+
+
+def _in_front(rig: StereoRig, X: NDArray[np.float64]) -> NDArray[np.bool_]:
+    zr = X @ rig.R[2] + rig.T_mm[2]
+    return np.isfinite(X).all(axis=1) & (X[:, 2] > 0) & (zr > 0)
+
+
+def _dlt(rig: StereoRig, xl: NDArray[np.float64], xr: NDArray[np.float64]) -> NDArray[np.float64]:
+    import cv2
+
+    # cv2.triangulatePoints on undistorted normalised coordinates: P = [I | 0] and [R | T] (the
+    # intrinsics only rescale the rows; normalised coordinates keep the two images' rows alike).
+    Pl = np.hstack([np.eye(3), np.zeros((3, 1))])
+    Pr = np.hstack([rig.R, rig.T_mm[:, None]])
+    Xh = cv2.triangulatePoints(Pl, Pr, np.ascontiguousarray(xl.T), np.ascontiguousarray(xr.T))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return (Xh[:3] / Xh[3]).T.astype(np.float64)
+
+
+def _midpoint(rig: StereoRig, xl: NDArray[np.float64], xr: NDArray[np.float64]) -> NDArray[np.float64]:
+    n = xl.shape[0]
+    dl = np.column_stack([xl, np.ones(n)])
+    dr = np.column_stack([xr, np.ones(n)]) @ rig.R  # right rays in the left frame: R^T d
+    cr = -rig.R.T @ rig.T_mm  # right camera centre in the left frame
+    try:
+        q1, q2, _ = closest_points_between_lines(np.zeros(3), dl, cr, dr)
+    except InputError:
+        raise EstimationError("triangulation: the two rays are parallel (point at infinity)") from None
+    return 0.5 * (q1 + q2)
+
+
+def triangulate(
+    rig: StereoRig,
+    left_px: ArrayLike,
+    right_px: ArrayLike,
+    *,
+    sigma_left_px: ArrayLike = 0.1,
+    sigma_right_px: ArrayLike | None = None,
+    method: str = "optimal",
+    max_epipolar_px: float | None = DEFAULT_MAX_EPIPOLAR_PX,
+    on_inconsistent: str = "raise",
+) -> Triangulation:
+    """3D points (left camera frame) from corresponding pixels of a stereo rig.
+
+    Parameters
+    ----------
+    rig : StereoRig
+    left_px, right_px : array_like, shape (N, 2) or (2,)
+        Measured (distorted) pixels ``(u, v)`` of the same points in the left and right images.
+    sigma_left_px, sigma_right_px : float or array_like of shape (N,)
+        Standard deviation of each pixel coordinate in each image, px (the detector's
+        ``Spot.sigma_px``); the right defaults to the left. They weight the two images in the
+        optimal method and set the covariance.
+    method : {"optimal", "dlt", "midpoint"}
+        See the module docstring.
+    max_epipolar_px : float or None
+        Epipolar gate, px (None: no check).
+    on_inconsistent : {"raise", "flag"}
+        A pair beyond the gate raises :class:`EstimationError` ("not the same dot"), or is only
+        flagged in ``consistent`` (its point is still computed).
+
+    Returns
+    -------
+    Triangulation
+
+    Raises
+    ------
+    InputError
+        Bad shapes, non-finite pixels, bad sigma, unknown method.
+    EstimationError
+        A pair fails the epipolar gate (``on_inconsistent="raise"``), a point triangulates
+        behind a camera or at infinity (parallel rays).
+    """
+    if method not in TRIANGULATION_METHODS:
+        raise InputError(f"triangulation method: expected one of {TRIANGULATION_METHODS}, got {method!r}")
+    if on_inconsistent not in ("raise", "flag"):
+        raise InputError(f"on_inconsistent: expected 'raise' or 'flag', got {on_inconsistent!r}")
+    if not isinstance(rig, StereoRig):
+        raise InputError(f"triangulate: expected a StereoRig, got {type(rig).__name__}")
+    ul = as_points(left_px, "left_px", dim=2)
+    ur = as_points(right_px, "right_px", dim=2)
+    if ul.shape != ur.shape:
+        raise InputError(f"triangulate: left_px {ul.shape} and right_px {ur.shape} differ in shape")
+    n = ul.shape[0]
+    if n == 0:
+        raise InputError("triangulate: no points given (shape (0, 2))")
+    sl = _sigmas(sigma_left_px, n, "sigma_left_px")
+    sr = sl if sigma_right_px is None else _sigmas(sigma_right_px, n, "sigma_right_px")
+    if max_epipolar_px is not None and not (np.isfinite(max_epipolar_px) and max_epipolar_px > 0):
+        raise InputError(f"max_epipolar_px must be > 0 or None, got {max_epipolar_px}")
+
+    prm = np.repeat(_params(rig.left, rig.right), n, axis=0)
+    xl, xr = _normalized(rig, prm, ul, ur)
+    epi = _epipolar_px(rig, xl, xr)
+    consistent = np.ones(n, bool) if max_epipolar_px is None else epi <= max_epipolar_px
+    if on_inconsistent == "raise" and not consistent.all():
+        bad = np.flatnonzero(~consistent)
+        k = int(bad[np.argmax(epi[bad])])
+        which = f"point {k}: " if n > 1 else ""
+        raise EstimationError(
+            f"not the same dot: {which}left {ul[k].round(2).tolist()} px and right {ur[k].round(2).tolist()} px are "
+            f"{epi[k]:.2f} px from each other's epipolar lines (max {max_epipolar_px:g} px)"
+            + (f"; {bad.size} of {n} pairs fail" if bad.size > 1 else ""))
+
+    X = _midpoint(rig, xl, xr) if method == "midpoint" else _dlt(rig, xl, xr)
+    if method == "optimal":
+        bad = ~_in_front(rig, X)
+        if bad.any():  # DLT sign ambiguity or a near-parallel pair: start from the midpoint instead
+            X[bad] = _midpoint(rig, xl[bad], xr[bad])
+    front = _in_front(rig, X)
+    if not front.all():
+        k = int(np.flatnonzero(~front)[0])
+        raise EstimationError(
+            f"triangulation: point {k} (left {ul[k].round(2).tolist()} px, right {ur[k].round(2).tolist()} px) "
+            "lies behind a camera or at infinity: the pixels cannot be the same point (wrong correspondence, "
+            "or swapped left and right images)")
+
+    w = np.column_stack([1 / sl, 1 / sl, 1 / sr, 1 / sr])  # (N, 4) weights 1/sigma
+    meas = np.hstack([ul, ur])
+    pl, Jl, pr, Jr = _project_both(rig, prm, X)
+    J = np.concatenate([Jl, Jr], axis=1) * w[:, :, None]
+    JtJ = np.einsum("nki,nkj->nij", J, J)
+    for _ in range(_GN_ITERS if method == "optimal" else 0):
+        r = (np.hstack([pl, pr]) - meas) * w
+        try:
+            step = np.linalg.solve(JtJ, -np.einsum("nki,nk->ni", J, r)[:, :, None])[:, :, 0]
+        except np.linalg.LinAlgError:
+            break  # singular: parallel rays, reported below
+        if np.max(np.abs(step), initial=0.0) < _GN_TOL_MM:
+            break  # converged: J and the residuals are those of X
+        Xn = X + step
+        X = np.where(_in_front(rig, Xn)[:, None], Xn, X)
+        pl, Jl, pr, Jr = _project_both(rig, prm, X)
+        J = np.concatenate([Jl, Jr], axis=1) * w[:, :, None]
+        JtJ = np.einsum("nki,nkj->nij", J, J)
+    # Parallel rays make JtJ (nearly) singular along the ray: the point is at infinity. Its
+    # determinant against the cube of its mean eigenvalue is a cheap condition measure.
+    tr = np.einsum("nii->n", JtJ) / 3.0
+    singular = ~(np.linalg.det(JtJ) > 1e-15 * tr**3)
+    if singular.any():
+        k = int(np.flatnonzero(singular)[0])
+        raise EstimationError(f"triangulation: point {k} is (nearly) at infinity: the two rays are parallel")
+    cov = np.linalg.inv(JtJ)
+    err = np.column_stack([np.linalg.norm(pl - ul, axis=1), np.linalg.norm(pr - ur, axis=1)])
+    return Triangulation(
+        points_mm=X, left_px=ul, right_px=ur, left_reprojected_px=pl, right_reprojected_px=pr,
+        reprojection_error_px=err, epipolar_distance_px=epi, covariance_mm2=cov,
+        sigma_px=np.column_stack([sl, sr]), consistent=consistent, method=method,
+        max_epipolar_px=float("inf") if max_epipolar_px is None else float(max_epipolar_px),
+    )
