@@ -17,6 +17,7 @@ __all__ = ["DemoResult", "DEMO_PARTS", "run_demo"]
 
 DEMO_PARTS: tuple[tuple[str, str], ...] = (
     ("renderer", "laserkit.sim.demo"),
+    ("track", "laserkit.apps.track_sim"),
 )
 
 
