@@ -34,6 +34,8 @@ _COMMAND_MODULES = (
     "laserkit.cli.cmd_render",
     "laserkit.cli.cmd_calibrate",
     "laserkit.cli.cmd_arm",
+    "laserkit.cli.cmd_stereo",
+    "laserkit.cli.cmd_track",
 )
 
 
