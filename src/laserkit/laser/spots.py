@@ -758,10 +758,10 @@ def _template_candidates(img: NDArray, color: str, cmap: _LazyContrast, noise: f
     peaks = np.zeros((0, 2), np.intp) if nz is None else nz.reshape(-1, 2)[:, ::-1]
     if len(peaks) > _MAX_CANDIDATES:
         peaks = peaks[np.argsort(-num[peaks[:, 0], peaks[:, 1]])[:_MAX_CANDIDATES]]
-    # A saturated spot is wider than the template and, on a bright background where every channel
-    # clips in its core, a ring in the contrast map: synthesised templates are also tried at twice
-    # and three times the radius and the best score counts.
-    temps = [t_full] if template is not None else [synthesize_template(radius_px * k) for k in (1.0, 2.0, 3.0)]
+    # Spots vary in size with distance, and a saturated spot is wider still and, on a bright
+    # background where every channel clips in its core, a ring in the contrast map: synthesised
+    # templates are tried at 0.6, 1, 2 and 3 times the radius and the best score counts.
+    temps = [t_full] if template is not None else [synthesize_template(radius_px * k) for k in (1.0, 0.6, 2.0, 3.0)]
     big = max(t.shape[0] for t in temps)
     m = f + 1  # search margin at full resolution, px
     out = []
