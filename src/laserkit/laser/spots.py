@@ -460,7 +460,18 @@ def contrast_weights(color: str) -> NDArray[np.float64]:
 def colour_contrast(image: NDArray, color: str) -> NDArray[np.float32]:
     """The colour-contrast map ``image @ contrast_weights(color)``, float32 (H, W), signed, DN."""
     img = _check_rgb(image)
-    return img.astype(np.float32, copy=False) @ contrast_weights(color).astype(np.float32)
+    w = _weights(color) if color in _CH else contrast_weights(color)
+    if img.dtype == np.uint8:
+        import cv2
+
+        # Two OpenCV passes instead of a float copy of the image and a matrix product (2x faster).
+        ch = cv2.split(img)
+        main = _CH[color]
+        big = 2 if main != 2 and abs(w[2]) >= abs(w[0 if main == 1 else 1]) else (1 if main == 0 else 0)
+        small = 3 - main - big
+        out = cv2.addWeighted(ch[main], 1.0, ch[big], float(w[big]), 0.0, dtype=cv2.CV_32F)
+        return cv2.scaleAdd(ch[small].astype(np.float32), float(w[small]), out)
+    return img.astype(np.float32, copy=False) @ np.asarray(w, np.float32)
 
 
 class _LazyContrast:
@@ -537,6 +548,45 @@ def _centre_sigma(cmap: NDArray | _LazyContrast | _LazyExcess, img: NDArray, col
     return float(np.sqrt(0.5 * (var_u + var_v)))
 
 
+def _spot_features(cmap: NDArray | _LazyContrast, u0: int, v0: int, noise_dn: float
+                   ) -> tuple[float, float, float, float, float, float]:
+    """Rough centre and shape of a spot in one pass, as :func:`refine_centre` returns them
+    (u, v, sigma_px, peak, radius_px, elongation): the centroid of the pixels above half maximum
+    (a start for :func:`_censored_fit`, which measures the centre), and the same peak, radius
+    and elongation definitions. sigma_px is a placeholder (0); the fit replaces it."""
+    H, W = cmap.shape
+    ri = 8
+    for _ in range(2):
+        a0, a1 = max(v0 - ri, 0), min(v0 + ri + 1, H)
+        b0, b1 = max(u0 - ri, 0), min(u0 + ri + 1, W)
+        if a1 - a0 < 5 or b1 - b0 < 5:
+            raise EstimationError(f"spot at ({u0:.1f}, {v0:.1f}) too close to the image border")
+        win = np.asarray(cmap[a0:a1, b0:b1], np.float64)
+        ring = np.concatenate([win[0], win[-1], win[1:-1, 0], win[1:-1, -1]])
+        w = win - float(np.partition(ring, ring.size // 2)[ring.size // 2])
+        sm = (w[:-2, :-2] + w[:-2, 1:-1] + w[:-2, 2:] + w[1:-1, :-2] + w[1:-1, 1:-1] + w[1:-1, 2:]
+              + w[2:, :-2] + w[2:, 1:-1] + w[2:, 2:]) / 9.0
+        peak = float(max(sm.max(), w.max() * 0.5))
+        if peak <= 0:
+            raise EstimationError(f"spot at ({u0:.1f}, {v0:.1f}) vanished in refinement")
+        above = w >= 0.5 * max(float(w.max()), peak)
+        radius = max(float(np.sqrt(max(int(np.count_nonzero(above)), 1) / (2 * np.pi * np.log(2.0)))), 0.6)
+        need = int(np.ceil(3.0 * radius + 2))
+        if need <= ri:
+            break
+        ri = min(need, 30)
+    jj, ii = np.nonzero(above)
+    wa = w[jj, ii]
+    au, av = ii + float(b0), jj + float(a0)
+    u, v = float(wa @ au / wa.sum()), float(wa @ av / wa.sum())
+    duu, dvv = float(au.var()) + 1 / 12, float(av.var()) + 1 / 12
+    duv = float(((au - au.mean()) * (av - av.mean())).mean())
+    tr, det = duu + dvv, duu * dvv - duv * duv
+    disc = np.sqrt(max(tr * tr / 4 - det, 0.0))
+    elong = float(np.sqrt(max(tr / 2 + disc, 1e-9) / max(tr / 2 - disc, 1e-9)))
+    return u, v, 0.0, peak, radius, elong
+
+
 def _censored_fit(cmap: NDArray | _LazyContrast, img: NDArray, u0: float, v0: float, radius: float, noise_dn: float,
                   shot_per_dn: float, maxdn: float, iterations: int = 30) -> tuple[float, float, float]:
     """Centre of a (partly) saturated spot: an elliptical Gaussian plus a constant fitted to the
@@ -558,50 +608,66 @@ def _censored_fit(cmap: NDArray | _LazyContrast, img: NDArray, u0: float, v0: fl
         Too few unclipped pixels, or the fit did not converge to a spot near the start.
     """
     H, W = cmap.shape
-    ri = min(max(5, int(np.ceil(3.0 * radius + 3))), 30)
+    ri = min(max(5, int(np.ceil(2.5 * radius + 3))), 30)
     a0, a1 = max(int(round(v0)) - ri, 0), min(int(round(v0)) + ri + 1, H)
     b0, b1 = max(int(round(u0)) - ri, 0), min(int(round(u0)) + ri + 1, W)
     win = np.asarray(cmap[a0:a1, b0:b1], np.float64)
-    keep = ~(img[a0:a1, b0:b1] >= maxdn).any(axis=2)
-    vv, uu = np.mgrid[a0:a1, b0:b1].astype(np.float64)
-    x, y, z = uu[keep], vv[keep], win[keep]
+    keep = (img[a0:a1, b0:b1] < maxdn).all(axis=2)
+    y, x = np.nonzero(keep)
+    z = win[y, x]
     if z.size < 12:
         raise EstimationError(f"saturated spot at ({u0:.1f}, {v0:.1f}): only {z.size} unclipped pixels around it")
-    bg = float(np.median(np.concatenate([win[0], win[-1], win[1:-1, 0], win[1:-1, -1]])))
-    s2 = max(radius, 0.7) ** 2
-    top = float(np.max(win)) - bg
-    p = np.array([max(2.0 * top, 1.0), u0, v0, 1.0 / s2, 0.0, 1.0 / s2, bg])
-    wgt = 1.0 / (noise_dn**2 + shot_per_dn * np.maximum(z - bg, 0.0))
+    x = x + float(b0)
+    y = y + float(a0)
+    ring = np.concatenate([win[0], win[-1], win[1:-1, 0], win[1:-1, -1]])
+    k = ring.size // 2
+    bg = float(np.partition(ring, k)[k])
+    zb = z - bg
+    s2 = max(radius, 0.7) ** 2  # the half-maximum radius of the clipped spot: wider than the Gaussian's
+    p = np.array([max(3.0 * float(zb.max()), 1.0), u0, v0, 1.0 / s2, 0.0, 1.0 / s2, bg])
+    wgt = 1.0 / (noise_dn**2 + shot_per_dn * np.maximum(zb, 0.0))
+    J = np.empty((z.size, 7))
+    J[:, 6] = 1.0
 
-    def model(p: NDArray) -> tuple[NDArray, NDArray]:
+    def model(p: NDArray) -> NDArray:  # residuals; fills J
         A, u, v, a11, a12, a22, b = p
         dx, dy = x - u, y - v
-        e = np.exp(-0.5 * (a11 * dx * dx + 2.0 * a12 * dx * dy + a22 * dy * dy))
+        dxx, dxy, dyy = dx * dx, dx * dy, dy * dy
+        e = np.exp(-0.5 * (a11 * dxx + 2.0 * a12 * dxy + a22 * dyy))
         Ae = A * e
-        J = np.stack([e, Ae * (a11 * dx + a12 * dy), Ae * (a12 * dx + a22 * dy), -0.5 * Ae * dx * dx,
-                      -Ae * dx * dy, -0.5 * Ae * dy * dy, np.ones_like(e)], axis=1)
-        return Ae + b - z, J
+        J[:, 0] = e
+        J[:, 1] = Ae * (a11 * dx + a12 * dy)
+        J[:, 2] = Ae * (a12 * dx + a22 * dy)
+        J[:, 3] = -0.5 * Ae * dxx
+        J[:, 4] = -Ae * dxy
+        J[:, 5] = -0.5 * Ae * dyy
+        return Ae + b - z
 
-    r, J = model(p)
-    cost = float(np.sum(wgt * r * r))
+    r = model(p)
+    Jp = J.copy()
+    cost = float(wgt @ (r * r))
     lam = 1e-3
+    eye = np.eye(7, dtype=bool)
     for _ in range(iterations):
-        JW = J * wgt[:, None]
-        N = JW.T @ J
+        JW = Jp * wgt[:, None]
+        N = JW.T @ Jp
         g = JW.T @ r
+        Nd = N.copy()
+        Nd[eye] *= 1.0 + lam
         try:
-            step = -np.linalg.solve(N + lam * np.diag(np.diag(N)), g)
+            step = -np.linalg.solve(Nd, g)
         except np.linalg.LinAlgError:
             break
         pn = p + step
         if pn[0] <= 0 or pn[3] <= 0 or pn[5] <= 0 or pn[3] * pn[5] <= pn[4] ** 2:
             lam *= 10.0
             continue
-        rn, Jn = model(pn)
-        cn = float(np.sum(wgt * rn * rn))
+        rn = model(pn)
+        cn = float(wgt @ (rn * rn))
         if cn < cost:
-            done = abs(step[1]) + abs(step[2]) < 1e-5
-            p, r, J, cost, lam = pn, rn, Jn, cn, max(lam / 10.0, 1e-7)
+            done = abs(step[1]) + abs(step[2]) < 1e-3  # px; a tenth of the best centre's sigma
+            p, r, cost, lam = pn, rn, cn, max(lam / 10.0, 1e-7)
+            Jp[:] = J
             if done:
                 break
         else:
@@ -611,9 +677,8 @@ def _censored_fit(cmap: NDArray | _LazyContrast, img: NDArray, u0: float, v0: fl
     if abs(p[1] - u0) > 2.0 or abs(p[2] - v0) > 2.0:
         raise EstimationError(f"saturated spot at ({u0:.1f}, {v0:.1f}): the fit moved {abs(p[1] - u0):.1f}, "
                               f"{abs(p[2] - v0):.1f} px away")
-    N = (J * wgt[:, None]).T @ J
     try:
-        cov = np.linalg.inv(N)
+        cov = np.linalg.inv((Jp * wgt[:, None]).T @ Jp)
     except np.linalg.LinAlgError:
         raise EstimationError(f"saturated spot at ({u0:.1f}, {v0:.1f}): degenerate fit") from None
     var = 0.5 * (cov[1, 1] + cov[2, 2])
@@ -651,6 +716,14 @@ def hsv_thresholds(image: NDArray) -> tuple[int, int]:
     s_min = int(np.clip(np.ceil(s_med + 6.0 * max(s_sd, 1.0)), 20, 150))
     v_min = int(np.clip(np.ceil(v_med + max(6.0 * v_noise, 10.0)), 10, 250))
     return s_min, v_min
+
+
+@cache
+def _template(radius_px: float, size: int | None = None) -> NDArray[np.float32]:
+    """:func:`synthesize_template`, cached (read-only): the matcher asks for the same few per spot."""
+    t = synthesize_template(radius_px, size)
+    t.setflags(write=False)
+    return t
 
 
 def _hsv_candidates(img: NDArray, color: str, cmap: _LazyContrast, s_min: int, v_min: int
@@ -698,23 +771,28 @@ def _check_template(template: NDArray) -> NDArray[np.float32]:
     return t
 
 
-def _matched_filter(m: NDArray[np.float32], t: NDArray[np.float32]) -> NDArray[np.float32]:
+def _matched_filter(m: NDArray[np.float32], t: NDArray[np.float32], gaussian: bool = False) -> NDArray[np.float32]:
     """The numerator of TM_CCOEFF_NORMED at every pixel (centred, same size): the correlation of
     ``m`` with the zero-mean template, ``sum (t - mean t) m``.
 
-    A Gaussian template is separable, so this is a separable filter minus the template mean
-    times a box sum (two cheap passes; ``cv2.matchTemplate`` correlates through a DFT and costs
-    about 8 ms on a 640x480 float map, single-threaded); other templates go through
-    ``cv2.filter2D`` with ``t - mean t``.
+    A separable template (a synthesised Gaussian, ``gaussian=True``, or any rank-1 template) is a
+    separable filter minus the template mean times a box sum: two cheap passes
+    (``cv2.matchTemplate`` correlates through a DFT and costs about 8 ms on a 640x480 float map,
+    single-threaded). Other templates go through ``cv2.filter2D`` with ``t - mean t``.
     """
     import cv2
 
     n0, n1 = t.shape
-    u, sv, vt = np.linalg.svd(t.astype(np.float64))
     t_mean = float(t.mean())
-    if sv.size > 1 and sv[1] <= 1e-6 * sv[0]:
+    if gaussian:  # outer(k, k) with k = 1 at the centre: the middle row is k
+        ky = kx = np.ascontiguousarray(t[n0 // 2], np.float32).reshape(-1, 1)
+        separable = True
+    else:
+        u, sv, vt = np.linalg.svd(t.astype(np.float64))
+        separable = sv.size > 1 and sv[1] <= 1e-6 * sv[0]
         ky = (u[:, 0] * np.sqrt(sv[0])).astype(np.float32).reshape(-1, 1)
         kx = (vt[0] * np.sqrt(sv[0])).astype(np.float32).reshape(-1, 1)
+    if separable:
         corr = cv2.sepFilter2D(m, cv2.CV_32F, kx, ky, borderType=cv2.BORDER_REPLICATE)
         box = cv2.boxFilter(m, cv2.CV_32F, (n1, n0), normalize=False, borderType=cv2.BORDER_REPLICATE)
         return cv2.scaleAdd(box, -t_mean, corr)
@@ -736,7 +814,7 @@ def _template_candidates(img: NDArray, color: str, cmap: _LazyContrast, noise: f
     import cv2
 
     H, W = img.shape[:2]
-    t_full = _check_template(template) if template is not None else synthesize_template(radius_px)
+    t_full = _check_template(template) if template is not None else _template(radius_px)
     f = 2 if min(H, W) >= _COARSE_MIN_SIDE else 1
     small = cv2.resize(img, (W // f, H // f), interpolation=cv2.INTER_AREA) if f > 1 else img
     cs = np.ascontiguousarray(colour_contrast(small, color))
@@ -744,44 +822,54 @@ def _template_candidates(img: NDArray, color: str, cmap: _LazyContrast, noise: f
     if f == 1:
         ts = t_full
     elif template is None:
-        ts = synthesize_template(max(radius_px / f, 0.5))
+        rc = max(radius_px / f, 0.5)
+        ts = _template(rc, 5 if rc <= 0.7 else None)  # 5x5 reaches 3 sigma of a small coarse spot
     else:
         ts = cv2.resize(t_full, (max(t_full.shape[1] // f, 3), max(t_full.shape[0] // f, 3)),
                         interpolation=cv2.INTER_AREA)
         if float(ts.std()) < 1e-6 * max(float(np.abs(ts).max()), 1e-12):
             ts = t_full  # too small to downsample: search with it as is
-    num = _matched_filter(cs, ts)
+    num = _matched_filter(cs, ts, gaussian=template is None)
     thr = threshold_sigma * noise_s * float(np.sqrt(np.sum((ts - ts.mean()) ** 2)))
     is_peak = cv2.bitwise_and(cv2.compare(num, cv2.dilate(num, np.ones((3, 3), np.uint8)), cv2.CMP_GE),
                               cv2.compare(num, float(thr), cv2.CMP_GT))
     nz = cv2.findNonZero(is_peak)
     peaks = np.zeros((0, 2), np.intp) if nz is None else nz.reshape(-1, 2)[:, ::-1]
-    if len(peaks) > _MAX_CANDIDATES:
-        peaks = peaks[np.argsort(-num[peaks[:, 0], peaks[:, 1]])[:_MAX_CANDIDATES]]
+    if len(peaks) > 1:  # strongest first; one peak per spot (a saturated spot can make two)
+        peaks = peaks[np.argsort(-num[peaks[:, 0], peaks[:, 1]])]
+        kept: list[NDArray] = []
+        for pk in peaks:
+            if all(abs(int(pk[0]) - int(q[0])) + abs(int(pk[1]) - int(q[1])) > 2 for q in kept):
+                kept.append(pk)
+            if len(kept) == _MAX_CANDIDATES:
+                break
+        peaks = np.array(kept)
     # Spots vary in size with distance, and a saturated spot is wider still and, on a bright
     # background where every channel clips in its core, a ring in the contrast map: synthesised
     # templates are tried at 0.6, 1, 2 and 3 times the radius and the best score counts.
-    temps = [t_full] if template is not None else [synthesize_template(radius_px * k) for k in (1.0, 0.6, 2.0, 3.0)]
-    big = max(t.shape[0] for t in temps)
+    temps = [t_full] if template is not None else [_template(radius_px * k) for k in (1.0, 0.6, 2.0, 3.0)]
+    big = max(max(t.shape) for t in temps)
     m = f + 1  # search margin at full resolution, px
     out = []
     for j, i in peaks:
         vc, uc = int(f * j + (f - 1) / 2 + 0.5), int(f * i + (f - 1) / 2 + 0.5)
+        # One contrast window for every scale (the largest template's), clipped at the border.
+        R = big // 2 + m
+        Y0, X0 = max(vc - R, 0), max(uc - R, 0)
+        full = np.ascontiguousarray(cmap[Y0 : min(vc + R + 1, H), X0 : min(uc + R + 1, W)])
         best, at = -1.0, (0, 0)
         for t in temps:
             th, tw = t.shape
-            y0, x0 = vc - m - th // 2, uc - m - tw // 2
+            y0, x0 = vc - m - th // 2 - Y0, uc - m - tw // 2 - X0
             y1, x1 = y0 + th + 2 * m, x0 + tw + 2 * m
-            if y0 < 0 or x0 < 0 or y1 > H or x1 > W:
-                if t.shape[0] < big or len(temps) == 1:
-                    break  # too close to the border for the template (refine would refuse it too)
-                continue
-            win = np.ascontiguousarray(cmap[y0:y1, x0:x1])
+            if y0 < 0 or x0 < 0 or y1 > full.shape[0] or x1 > full.shape[1]:
+                continue  # too close to the border for this template
+            win = full[y0:y1, x0:x1]
             _, sc, _, (bi, bj) = cv2.minMaxLoc(cv2.matchTemplate(win, t, cv2.TM_CCOEFF_NORMED))
-            if float(win[bj : bj + th, bi : bi + tw].std()) <= 1.2 * noise:
-                break  # no contrast at full resolution: the score is undefined
+            if float(cv2.meanStdDev(win[bj : bj + th, bi : bi + tw])[1][0, 0]) <= 1.2 * noise:
+                continue  # no contrast in this window (a large one dilutes a small spot): score undefined
             if sc > best:
-                best, at = sc, (y0 + bj + th // 2, x0 + bi + tw // 2)
+                best, at = sc, (Y0 + y0 + bj + th // 2, X0 + x0 + bi + tw // 2)
             if best >= 0.9:
                 break  # a good match at this scale already
         if best >= min_score:
@@ -913,8 +1001,16 @@ def detect_spots(
     seen: list[tuple[str, float, float]] = []
     for c, v0, u0, score in cands:
         ex = excess[c]
+        # Saturated spots (HSV, template) are measured by the censored fit; for them only the
+        # features the rejection rules need are taken here, without refine_centre's iterations.
+        fit_saturated = (method != "excess" and centre == "centroid"
+                         and bool((img[max(v0 - 3, 0):v0 + 4, max(u0 - 3, 0):u0 + 4] >= maxdn).any()))
         try:
-            u, v, sig, peak, radius, elong = refine_centre(ex, u0, v0, noise[c], window_radius_px=p.window_radius_px)
+            if fit_saturated:
+                u, v, sig, peak, radius, elong = _spot_features(ex, u0, v0, noise[c])
+            else:
+                u, v, sig, peak, radius, elong = refine_centre(ex, u0, v0, noise[c],
+                                                               window_radius_px=p.window_radius_px)
         except EstimationError as exc:
             rejected.append(Rejection(float(u0), float(v0), c, str(exc)))
             continue
@@ -947,11 +1043,15 @@ def detect_spots(
             except EstimationError as exc:
                 rejected.append(Rejection(u, v, c, str(exc)))
                 continue
-        elif method != "excess" and saturated:
+        elif fit_saturated:
             try:
                 u, v, sig = _censored_fit(ex, img, u, v, radius, noise[c], shot.get(c, 0.0), maxdn)
             except EstimationError:
-                pass  # keep the weighted centroid (and its sigma) rather than lose the spot
+                try:  # fall back to the weighted centroid rather than lose the spot
+                    u, v, sig, *_ = refine_centre(ex, u0, v0, noise[c], window_radius_px=p.window_radius_px)
+                except EstimationError as exc:
+                    rejected.append(Rejection(u, v, c, str(exc)))
+                    continue
         elif c in shot:
             sig = _centre_sigma(ex, img, c, u, v, radius, noise[c], shot[c], maxdn)
         if score is not None:

@@ -36,6 +36,7 @@ beyond it the two pixels are not images of the same point ("not the same dot").
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -58,6 +59,7 @@ TRIANGULATION_METHODS = ("optimal", "dlt", "midpoint")
 #: of a good stereo calibration (0.1-0.5 px), far below the distance to another spot.
 DEFAULT_MAX_EPIPOLAR_PX = 2.0
 _GN_ITERS = 10
+_P_LEFT = np.hstack([np.eye(3), np.zeros((3, 1))])
 _GN_TOL_MM = 1e-5
 
 
@@ -161,6 +163,26 @@ def _params(*cams: CameraModel) -> NDArray[np.float64]:
     return np.array([[c.fx, c.fy, c.cx, c.cy, *c.dist] for c in cams])
 
 
+@dataclass(frozen=True, eq=False)
+class _RigConstants:
+    prm: NDArray[np.float64]  # (2, 9): left, right
+    K: tuple[NDArray[np.float64], NDArray[np.float64]]
+    dist: tuple[NDArray[np.float64], NDArray[np.float64]]
+    R: NDArray[np.float64]
+    T: NDArray[np.float64]
+    E: NDArray[np.float64]
+    f: tuple[float, float, float, float]  # fx_l, fy_l, fx_r, fy_r
+
+
+@lru_cache(maxsize=16)
+def _constants(rig: StereoRig) -> _RigConstants:
+    """What every call needs of a rig, computed once per rig (a frozen value object, hashed by
+    identity): one dot per frame makes the per-call cost of building K, E, ... matter."""
+    return _RigConstants(_params(rig.left, rig.right), (rig.left.K, rig.right.K), (rig.left.dist, rig.right.dist),
+                         np.array(rig.R), np.array(rig.T_mm), rig.essential,
+                         (rig.left.fx, rig.left.fy, rig.right.fx, rig.right.fy))
+
+
 def _project_jac(prm: NDArray[np.float64], P: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """Pixels (M, 2) and d(u, v)/d(X, Y, Z) (M, 2, 3) of camera-frame points (M, 3), z > 0, with
     per-point camera parameters ``prm`` (M, 9) or (9,) (:func:`_params`).
@@ -170,6 +192,8 @@ def _project_jac(prm: NDArray[np.float64], P: NDArray[np.float64]) -> tuple[NDAr
     the number of numpy calls, not the arithmetic (about 60 us per pass, 0.2 ms for the two
     calls of ``project_jacobian``).
     """
+    if P.shape[0] <= 2:
+        return _project_jac_few(prm, P)
     fx, fy, cx, cy, k1, k2, p1, p2, k3 = prm.T
     iz = 1.0 / P[:, 2]
     x, y = P[:, 0] * iz, P[:, 1] * iz
@@ -194,13 +218,39 @@ def _project_jac(prm: NDArray[np.float64], P: NDArray[np.float64]) -> tuple[NDAr
     return uv, J
 
 
-def _project_both(rig: StereoRig, prm: NDArray[np.float64], X: NDArray[np.float64]
+def _project_jac_few(prm: NDArray[np.float64], P: NDArray[np.float64]
+                     ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """:func:`_project_jac` for one or two points in plain Python floats: the same formulas,
+    about 20x faster than the array version when numpy's per-call cost is all there is (one dot
+    seen by two cameras)."""
+    m = P.shape[0]
+    prm2 = np.broadcast_to(prm, (m, 9)).tolist()
+    uv = np.empty((m, 2))
+    J = np.empty((m, 2, 3))
+    for i, ((X, Y, Z), (fx, fy, cx, cy, k1, k2, p1, p2, k3)) in enumerate(zip(P.tolist(), prm2, strict=True)):
+        iz = 1.0 / Z
+        x, y = X * iz, Y * iz
+        xx, yy, xy = x * x, y * y, x * y
+        r2 = xx + yy
+        rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        drad = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
+        uv[i, 0] = fx * (x * rad + 2.0 * p1 * xy + p2 * (r2 + 2.0 * xx)) + cx
+        uv[i, 1] = fy * (y * rad + p1 * (r2 + 2.0 * yy) + 2.0 * p2 * xy) + cy
+        a = rad + 2.0 * xx * drad + 2.0 * p1 * y + 6.0 * p2 * x
+        b = 2.0 * xy * drad + 2.0 * p1 * x + 2.0 * p2 * y
+        c = rad + 2.0 * yy * drad + 6.0 * p1 * y + 2.0 * p2 * x
+        fxi, fyi = fx * iz, fy * iz
+        J[i] = ((fxi * a, fxi * b, -fxi * (a * x + b * y)), (fyi * b, fyi * c, -fyi * (b * x + c * y)))
+    return uv, J
+
+
+def _project_both(c: _RigConstants, prm: NDArray[np.float64], X: NDArray[np.float64]
                   ) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
     """Pixels and Jacobians (N, 2, 3) of left-frame points in both cameras (z > 0 checked by caller);
     ``prm`` is :func:`_params` of (left, right) repeated N times each, shape (2N, 9)."""
     n = X.shape[0]
-    uv, J = _project_jac(prm, np.concatenate([X, X @ rig.R.T + rig.T_mm]))
-    return uv[:n], J[:n], uv[n:], J[n:] @ rig.R  # d(u_r)/dX_left = J_r R
+    uv, J = _project_jac(prm, np.concatenate([X, X @ c.R.T + c.T]))
+    return uv[:n], J[:n], uv[n:], J[n:] @ c.R  # d(u_r)/dX_left = J_r R
 
 
 def _normalized(rig: StereoRig, prm: NDArray[np.float64], ul: NDArray[np.float64], ur: NDArray[np.float64]
@@ -216,9 +266,10 @@ def _normalized(rig: StereoRig, prm: NDArray[np.float64], ul: NDArray[np.float64
     import cv2
 
     crit = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 40, 1e-15)
+    c = _constants(rig)
     out = []
-    for cam, uv in ((rig.left, ul), (rig.right, ur)):
-        out.append(cv2.undistortPoints(np.ascontiguousarray(uv.reshape(-1, 1, 2)), cam.K, cam.dist, None, None,
+    for K, dist, uv in ((c.K[0], c.dist[0], ul), (c.K[1], c.dist[1], ur)):
+        out.append(cv2.undistortPoints(np.ascontiguousarray(uv.reshape(-1, 1, 2)), K, dist, None, None,
                                        criteria=crit).reshape(-1, 2).astype(np.float64))
     xy = np.concatenate(out)
     back, _ = _project_jac(prm, np.column_stack([xy, np.ones(len(xy))]))
@@ -242,17 +293,19 @@ def _epipolar_px(rig: StereoRig, xl: NDArray[np.float64], xr: NDArray[np.float64
     n = xl.shape[0]
     hl = np.column_stack([xl, np.ones(n)])
     hr = np.column_stack([xr, np.ones(n)])
-    E = rig.essential
-    el = hl @ E.T  # E x_l: the line in the right image (normalised coordinates)
-    er = hr @ E    # E^T x_r: the line in the left image
+    c = _constants(rig)
+    el = hl @ c.E.T  # E x_l: the line in the right image (normalised coordinates)
+    er = hr @ c.E    # E^T x_r: the line in the left image
     res = np.abs(np.sum(el * hr, axis=1))
-    dr = res / np.hypot(el[:, 0] / rig.right.fx, el[:, 1] / rig.right.fy)
-    dl = res / np.hypot(er[:, 0] / rig.left.fx, er[:, 1] / rig.left.fy)
+    fxl, fyl, fxr, fyr = c.f
+    dr = res / np.hypot(el[:, 0] / fxr, el[:, 1] / fyr)
+    dl = res / np.hypot(er[:, 0] / fxl, er[:, 1] / fyl)
     return 0.5 * (dr + dl)
 
 
 def _in_front(rig: StereoRig, X: NDArray[np.float64]) -> NDArray[np.bool_]:
-    zr = X @ rig.R[2] + rig.T_mm[2]
+    c = _constants(rig)
+    zr = X @ c.R[2] + c.T[2]
     return np.isfinite(X).all(axis=1) & (X[:, 2] > 0) & (zr > 0)
 
 
@@ -261,9 +314,9 @@ def _dlt(rig: StereoRig, xl: NDArray[np.float64], xr: NDArray[np.float64]) -> ND
 
     # cv2.triangulatePoints on undistorted normalised coordinates: P = [I | 0] and [R | T] (the
     # intrinsics only rescale the rows; normalised coordinates keep the two images' rows alike).
-    Pl = np.hstack([np.eye(3), np.zeros((3, 1))])
-    Pr = np.hstack([rig.R, rig.T_mm[:, None]])
-    Xh = cv2.triangulatePoints(Pl, Pr, np.ascontiguousarray(xl.T), np.ascontiguousarray(xr.T))
+    c = _constants(rig)
+    Xh = cv2.triangulatePoints(_P_LEFT, np.hstack([c.R, c.T[:, None]]), np.ascontiguousarray(xl.T),
+                               np.ascontiguousarray(xr.T))
     with np.errstate(divide="ignore", invalid="ignore"):
         return (Xh[:3] / Xh[3]).T.astype(np.float64)
 
@@ -340,7 +393,8 @@ def triangulate(
     if max_epipolar_px is not None and not (np.isfinite(max_epipolar_px) and max_epipolar_px > 0):
         raise InputError(f"max_epipolar_px must be > 0 or None, got {max_epipolar_px}")
 
-    prm = np.repeat(_params(rig.left, rig.right), n, axis=0)
+    const = _constants(rig)
+    prm = const.prm if n == 1 else np.repeat(const.prm, n, axis=0)
     xl, xr = _normalized(rig, prm, ul, ur)
     epi = _epipolar_px(rig, xl, xr)
     consistent = np.ones(n, bool) if max_epipolar_px is None else epi <= max_epipolar_px
@@ -368,7 +422,7 @@ def triangulate(
 
     w = np.column_stack([1 / sl, 1 / sl, 1 / sr, 1 / sr])  # (N, 4) weights 1/sigma
     meas = np.hstack([ul, ur])
-    pl, Jl, pr, Jr = _project_both(rig, prm, X)
+    pl, Jl, pr, Jr = _project_both(const, prm, X)
     J = np.concatenate([Jl, Jr], axis=1) * w[:, :, None]
     JtJ = np.einsum("nki,nkj->nij", J, J)
     for _ in range(_GN_ITERS if method == "optimal" else 0):
@@ -381,7 +435,7 @@ def triangulate(
             break  # converged: J and the residuals are those of X
         Xn = X + step
         X = np.where(_in_front(rig, Xn)[:, None], Xn, X)
-        pl, Jl, pr, Jr = _project_both(rig, prm, X)
+        pl, Jl, pr, Jr = _project_both(const, prm, X)
         J = np.concatenate([Jl, Jr], axis=1) * w[:, :, None]
         JtJ = np.einsum("nki,nkj->nij", J, J)
     # Parallel rays make JtJ (nearly) singular along the ray: the point is at infinity. Its
