@@ -104,7 +104,7 @@ def test_tick_aware_aim_points_better_after_rounding():
     w = TrackWorld(distance_mm=1000.0)
     clock = ManualClock()
     with EmulatedDynamixelBus({1: "MX-64", 2: "MX-64", 3: "MX-64"}, clock=clock) as emu, \
-            DynamixelBus(emu.port) as bus:
+            DynamixelBus(emu.port, answer_timeout_s=0.5) as bus:
         plain = Tracker(w.arm, w.rig, TRUE_TOOL_FROM_CAM, bus, TrackOptions(tick_aware=False))
         aware = Tracker(w.arm, w.rig, TRUE_TOOL_FROM_CAM, bus, TrackOptions(tick_aware=True))
         q0 = plain.start()

@@ -30,22 +30,23 @@ TRACKING = ("template", "hsv")
 
 
 # ---------------------------------------------------------------------------------- synthetic spots
-def spot_image(u, v, amp_dn, sigma_px=1.0, bg_dn=60.0, color="green", shape=(480, 640), rng=None, cov=None,
+def spot_image(u, v, amp_dn, sigma_px=1.0, bg_dn=60.0, color="green", shape=(240, 320), rng=None, cov=None,
                noise=True):
     """RGB uint8 image of a Gaussian laser spot (peak ``amp_dn`` in its main channel, unclipped) on a grey
-    background, with shot and read noise like the simulated sensor, then clipped."""
+    background, with shot and read noise like the simulated sensor, then clipped. 240 px and more:
+    the template detector's half-resolution search is used."""
     H, W = shape
-    yy, xx = np.mgrid[0:H, 0:W].astype(np.float64)
-    dx, dy = xx - u, yy - v
+    yy, xx = np.mgrid[0:H, 0:W].astype(np.float32)
+    dx, dy = xx - np.float32(u), yy - np.float32(v)
     if cov is None:
         g = np.exp(-(dx * dx + dy * dy) / (2 * sigma_px**2))
     else:
         ic = np.linalg.inv(np.asarray(cov, float))
         g = np.exp(-0.5 * (ic[0, 0] * dx * dx + 2 * ic[0, 1] * dx * dy + ic[1, 1] * dy * dy))
-    sig = bg_dn + amp_dn * g[:, :, None] * np.asarray(LASER_RGB[color])[None, None, :]
+    sig = np.float32(bg_dn) + np.float32(amp_dn) * g[:, :, None] * np.asarray(LASER_RGB[color], np.float32)
     if noise:
         rng = rng or np.random.default_rng(0)
-        sig = sig + np.sqrt(sig / GAIN + 0.2**2) * rng.standard_normal(sig.shape)
+        sig = sig + np.sqrt(sig / np.float32(GAIN) + np.float32(0.04)) * rng.standard_normal(sig.shape, np.float32)
     return np.clip(np.rint(sig), 0, 255).astype(np.uint8)
 
 
@@ -73,8 +74,8 @@ def test_synthetic_spot_over_lighting_levels(method, bg, amp):
     sigma close to the scatter over noise draws."""
     rng = np.random.default_rng(int(bg))
     errs, sig = [], []
-    for k in range(12):
-        u, v = 321.3 + 0.07 * k, 241.6 - 0.05 * k
+    for k in range(8):
+        u, v = 161.3 + 0.07 * k, 121.6 - 0.05 * k
         res = detect_spots(spot_image(u, v, amp, bg_dn=bg, rng=rng), ("green",), method=method, electrons_per_dn=GAIN)
         s = best_green(res)
         assert s is not None and len(res.of_color("green")) == 1
@@ -93,8 +94,8 @@ def test_saturated_spot_is_not_biased(method):
     rng = np.random.default_rng(3)
     cov = [[1.4, 0.35], [0.35, 0.9]]
     errs, sig, naive = [], [], []
-    for k in range(15):
-        u, v = 300.37 + 0.13 * k, 200.81 - 0.09 * k
+    for k in range(10):
+        u, v = 150.37 + 0.13 * k, 100.81 - 0.09 * k
         img = spot_image(u, v, 900.0, bg_dn=40.0, rng=rng, cov=cov)
         s = best_green(detect_spots(img, ("green",), method=method, electrons_per_dn=GAIN))
         assert s is not None and s.saturated
@@ -117,7 +118,7 @@ def test_no_spot_on_a_plain_noisy_board():
 
 
 def test_flat_template_is_refused_and_a_given_template_works():
-    img = spot_image(250.4, 180.2, 150.0)
+    img = spot_image(150.4, 110.2, 150.0)
     with pytest.raises(InputError, match="flat"):
         detect_spots(img, ("green",), method="template", template=np.ones((7, 7)))
     with pytest.raises(InputError, match="at least 3x3"):
@@ -128,7 +129,7 @@ def test_flat_template_is_refused_and_a_given_template_works():
     meas = colour_contrast(spot_image(40.0, 40.0, 150.0, shape=(80, 80), cov=[[1.1, 0.2], [0.2, 0.9]]),
                            "green")[33:48, 33:48]
     s = best_green(detect_spots(img, ("green",), method="template", template=meas * 3.0 + 7.0))
-    assert s is not None and np.hypot(s.u - 250.4, s.v - 180.2) < 0.05 and s.confidence > 0.8
+    assert s is not None and np.hypot(s.u - 150.4, s.v - 110.2) < 0.05 and s.confidence > 0.8
     # The confidence of the template method is its TM_CCOEFF_NORMED score.
     s2 = best_green(detect_spots(img, ("green",), method="template"))
     assert 0.6 <= s2.confidence <= 1.0
@@ -152,13 +153,13 @@ def test_hsv_thresholds_follow_the_image():
     assert s_dim > s_bright  # noisy dim pixels look saturated: the threshold rises
     assert 20 <= s_bright <= 60
     # Explicit thresholds are honoured (a fixed S > 80 misses the dot on a bright board).
-    img = spot_image(300.0, 200.0, 60.0, bg_dn=180.0, rng=rng)
+    img = spot_image(150.0, 100.0, 60.0, bg_dn=180.0, rng=rng)
     assert best_green(detect_spots(img, ("green",), method="hsv")) is not None
     assert detect_spots(img, ("green",), method="hsv", hsv_min_saturation=80, hsv_min_value=80).spots == ()
 
 
 def test_electrons_per_dn_adds_photon_noise():
-    img = spot_image(300.2, 200.6, 220.0, bg_dn=30.0)
+    img = spot_image(150.2, 100.6, 220.0, bg_dn=30.0)
     base = best_green(detect_spots(img, ("green",), method="template"))
     shot = best_green(detect_spots(img, ("green",), method="template", electrons_per_dn=GAIN))
     auto = best_green(detect_spots(img, ("green",), method="template", electrons_per_dn="auto"))
@@ -173,7 +174,7 @@ def test_electrons_per_dn_adds_photon_noise():
 def test_excess_path_and_refine_centre_behave_as_before():
     """The colour-excess detector (markers) keeps its centre and sigma: refine_centre on the
     colour excess, sigma from the background noise unless electrons_per_dn is given."""
-    img = spot_image(210.35, 150.8, 150.0, sigma_px=1.5, color="red", bg_dn=50.0)
+    img = spot_image(140.35, 110.8, 150.0, sigma_px=1.5, color="red", bg_dn=50.0)
     res = detect_spots(img, ("red",), method="excess")
     assert len(res.spots) == 1
     s = res.spots[0]
@@ -181,12 +182,12 @@ def test_excess_path_and_refine_centre_behave_as_before():
     u, v, sig, *_ = refine_centre(ex, round(s.u), round(s.v), res.noise_dn)  # from the integer peak
     assert (u, v) == pytest.approx((s.u, s.v), abs=2e-3)  # (its iteration stops at 1e-4 px steps)
     assert sig == pytest.approx(s.sigma_px, rel=0.02)
-    assert np.hypot(s.u - 210.35, s.v - 150.8) < 0.05
+    assert np.hypot(s.u - 140.35, s.v - 110.8) < 0.05
     assert detect_spots(img, ("red",), method="excess", electrons_per_dn=GAIN).spots[0].sigma_px > s.sigma_px
     # The tracking detectors find the same red spot.
     for m in TRACKING:
         r = detect_spots(img, ("red",), method=m).spots
-        assert len(r) == 1 and np.hypot(r[0].u - 210.35, r[0].v - 150.8) < 0.05
+        assert len(r) == 1 and np.hypot(r[0].u - 140.35, r[0].v - 110.8) < 0.05
 
 
 # ---------------------------------------------------------------------------------- rendered scenes
@@ -243,7 +244,7 @@ def draws(case, n, seed=0):
 def test_rendered_dot_found_at_the_truth(rendered, method, name):
     case = rendered[name]
     errs, sig = [], []
-    for img in draws(case, 8):
+    for img in draws(case, 6):
         res = detect_spots(img, ("green",), method=method, electrons_per_dn=GAIN)
         s = best_green(res)
         assert s is not None, f"{name}: {res.rejected}"

@@ -455,7 +455,10 @@ def run_sim(config: SimConfig | None = None, *, world: TrackWorld | None = None,
     clock = ManualClock()
     records: list[StepRecord] = []
     images: list[str] = []
-    with EmulatedDynamixelBus({i: "MX-64" for i in ids}, clock=clock) as emu, DynamixelBus(emu.port) as bus:
+    # The emulator's thread shares the CPU with the renderer: on a loaded machine it can be late by
+    # more than the 50 ms a real servo gets, which says nothing about the tracker.
+    with EmulatedDynamixelBus({i: "MX-64" for i in ids}, clock=clock) as emu, \
+            DynamixelBus(emu.port, answer_timeout_s=0.5) as bus:
 
         def wait(tracker: Tracker, seconds: float) -> NDArray[np.float64]:
             tracker.bus.present_angles(tracker.ids)  # one round trip: the SYNC_WRITE has been applied

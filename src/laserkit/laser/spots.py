@@ -8,16 +8,23 @@ Three detectors share one candidate analysis and one subpixel refinement:
     stands out. Candidates are found on a 4x max-pooled copy (fast on 5 Mpx frames), then
     measured at full resolution.
 ``hsv``
-    The published colour threshold: hue window, minimum saturation and value in HSV.
+    The published colour threshold: hue window, minimum saturation and value in HSV, the
+    thresholds adapted to the image (:func:`hsv_thresholds`; fixed ones still accepted).
 ``template``
     The published template matching with ``cv2.TM_CCOEFF_NORMED`` against a given template or
-    a synthesised Gaussian spot; the correlation score is the confidence.
+    a synthesised Gaussian spot (tried at several sizes); the correlation score is the confidence.
+
+``hsv`` and ``template`` (the tracking detectors, robust to lighting, glare and a second laser
+colour: see the section comment below) measure on the colour-contrast map
+(:func:`colour_contrast`), which cancels white light *and* the other laser colour.
 
 Each candidate is kept or rejected by size (saturation blooms, highlights), shape (streaks,
 reflections off edges) and colour (white glare), and every rejection says why. Centres are the
 background-subtracted intensity centroid of the colour-excess map in a window fitted to the
 spot (iterated), or a least-squares 2D Gaussian fit (``centre="gaussian"``); each comes with
-its standard deviation predicted from the image noise.
+its standard deviation predicted from the image noise (with the spot's own photon noise when
+``electrons_per_dn`` is given). Saturated spots found by ``hsv`` or ``template`` are measured by
+a Gaussian fit to their unclipped pixels (the clipped top biases a centroid by the pixel grid).
 """
 
 from __future__ import annotations
