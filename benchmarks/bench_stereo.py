@@ -96,7 +96,7 @@ def render_cases(quick: bool = False) -> list[dict[str, Any]]:
                    for cam in ("left", "right")):
             continue
         sig = {cam: render(sc, cam).signal for cam in ("left", "right")}
-        out.append({**c, "world": w, "scene": sc, "signal": sig,
+        out.append({**c, "index": len(out), "world": w, "scene": sc, "signal": sig,
                     "truth_px": {cam: hits[cam]["green"].pixel for cam in ("left", "right")},
                     "truth_cam_mm": g.point_cam_mm})
     return out
@@ -104,7 +104,7 @@ def render_cases(quick: bool = False) -> list[dict[str, Any]]:
 
 def _frames(case: dict[str, Any], draw: int) -> tuple[np.ndarray, np.ndarray]:
     sensor = case["scene"].sensor
-    rng = np.random.default_rng([draw, int(case["distance_mm"]), hash(case["lighting"]) & 0xFFFF, 91])
+    rng = np.random.default_rng([draw, case["index"], 91])  # reproducible (str hashes are salted per process)
     return expose(case["signal"]["left"], sensor, rng), expose(case["signal"]["right"], sensor, rng)
 
 

@@ -440,7 +440,6 @@ def run_sim(config: SimConfig | None = None, *, world: TrackWorld | None = None,
         The emulated bus failed (a bug: the emulator's own error is named).
     """
     from laserkit.devices.dynamixel import DynamixelBus
-    from laserkit.images import write_image
     from laserkit.sim.dynamixel_bus import EmulatedDynamixelBus, ManualClock
 
     cfg = config or SimConfig()
@@ -455,50 +454,65 @@ def run_sim(config: SimConfig | None = None, *, world: TrackWorld | None = None,
     clock = ManualClock()
     records: list[StepRecord] = []
     images: list[str] = []
-    # The emulator's thread shares the CPU with the renderer: on a loaded machine it can be late by
-    # more than the 50 ms a real servo gets, which says nothing about the tracker.
+    # The emulator's thread shares the CPU with the renderer: on a loaded machine (or one short of
+    # memory) it can be late by far more than the 50 ms a real servo gets, which says nothing about
+    # the tracker. An answer normally comes within a millisecond; the long timeout only bounds a stall.
     with EmulatedDynamixelBus({i: "MX-64" for i in ids}, clock=clock) as emu, \
-            DynamixelBus(emu.port, answer_timeout_s=0.5) as bus:
+            DynamixelBus(emu.port, answer_timeout_s=2.0) as bus:
 
         def wait(tracker: Tracker, seconds: float) -> NDArray[np.float64]:
             tracker.bus.present_angles(tracker.ids)  # one round trip: the SYNC_WRITE has been applied
             clock.advance(seconds + 0.05)
             return tracker.bus.wait_until_stopped(tracker.ids, timeout_s=1.0)
 
-        tracker = Tracker(w.arm, w.rig, est, bus, opts, wait=wait)
-        tracker.start()
-        for i, j in zip(ids, w.arm.chain.joints, strict=True):  # joint limits into the servos' EEPROM
-            bus.servo(i).set_angle_limits(j.lower_rad, j.upper_rad)
-        for k in range(cfg.steps):
-            q_read = tracker.read_angles()
-            q_true = np.array([emu.position_rad(i) for i in ids])
-            target = w.on_board(path[k])
-            green_on = k not in cfg.dropouts
-            left, right, _ = w.render_pair(q_true, target if green_on else None, red=cfg.robot_laser,
-                                           seed=cfg.seed * 100_003 + k)
-            if cfg.image_dir is not None and k < cfg.save_images:
-                d = Path(cfg.image_dir)
-                images += [str(write_image(d / f"step{k:03d}_left.png", left)),
-                           str(write_image(d / f"step{k:03d}_right.png", right))]
-            rec = tracker.step(left, right, q_read)
-            truth_cam = (w.arm.base_from_tool(q_true) @ w.tool_from_cam).inverse().apply(target)[0]
-            rec.extra.update({"target_world_mm": [float(v) for v in target], "green_laser": green_on})
-            if rec.location is not None:
-                err = float(np.linalg.norm(rec.location.point_mm - truth_cam))
-                rec.extra.update({"dot_error_mm": err,
-                                  "dot_predicted_std_mm": float(rec.location.triangulation.position_std_mm[0])})
-            if rec.ok:
-                q_after = np.array([emu.position_rad(i) for i in ids])
-                hit = w.red_hit(q_after)
-                rec.extra["hit_world_mm"] = None if hit is None else [float(v) for v in hit]
-                rec.extra["hit_error_mm"] = None if hit is None else float(np.linalg.norm(hit - target))
-            records.append(rec)
+        try:
+            _loop(cfg, w, est, bus, emu, opts, wait, path, records, images)
+        except DeviceError as exc:
+            if emu.error is not None:  # the emulator failed (a bug there), not the driver
+                raise DeviceError(f"emulated Dynamixel bus failed: {emu.error!r} (then: {exc})") from exc
+            raise
         if emu.error is not None:
             raise DeviceError(f"emulated Dynamixel bus failed: {emu.error!r}")
     summary = _summary(cfg, w, records, he_info)
     if images:
         summary["images"] = images
     return SimResult(tuple(records), summary, est, w, tuple(images))
+
+
+def _loop(cfg: SimConfig, w: TrackWorld, est: Pose, bus: Any, emu: Any, opts: TrackOptions, wait: Any,
+          path: NDArray[np.float64], records: list[StepRecord], images: list[str]) -> None:
+    """The steps of :func:`run_sim` (appends to ``records`` and ``images``)."""
+    from laserkit.images import write_image
+
+    ids = list(opts.servo_ids)
+    tracker = Tracker(w.arm, w.rig, est, bus, opts, wait=wait)
+    tracker.start()
+    for i, j in zip(ids, w.arm.chain.joints, strict=True):  # joint limits into the servos' EEPROM
+        bus.servo(i).set_angle_limits(j.lower_rad, j.upper_rad)
+    for k in range(cfg.steps):
+        q_read = tracker.read_angles()
+        q_true = np.array([emu.position_rad(i) for i in ids])
+        target = w.on_board(path[k])
+        green_on = k not in cfg.dropouts
+        left, right, _ = w.render_pair(q_true, target if green_on else None, red=cfg.robot_laser,
+                                       seed=cfg.seed * 100_003 + k)
+        if cfg.image_dir is not None and k < cfg.save_images:
+            d = Path(cfg.image_dir)
+            images += [str(write_image(d / f"step{k:03d}_left.png", left)),
+                       str(write_image(d / f"step{k:03d}_right.png", right))]
+        rec = tracker.step(left, right, q_read)
+        truth_cam = (w.arm.base_from_tool(q_true) @ w.tool_from_cam).inverse().apply(target)[0]
+        rec.extra.update({"target_world_mm": [float(v) for v in target], "green_laser": green_on})
+        if rec.location is not None:
+            err = float(np.linalg.norm(rec.location.point_mm - truth_cam))
+            rec.extra.update({"dot_error_mm": err,
+                              "dot_predicted_std_mm": float(rec.location.triangulation.position_std_mm[0])})
+        if rec.ok:
+            q_after = np.array([emu.position_rad(i) for i in ids])
+            hit = w.red_hit(q_after)
+            rec.extra["hit_world_mm"] = None if hit is None else [float(v) for v in hit]
+            rec.extra["hit_error_mm"] = None if hit is None else float(np.linalg.norm(hit - target))
+        records.append(rec)
 
 
 def _summary(cfg: SimConfig, w: TrackWorld, records: list[StepRecord], he_info: dict[str, Any]) -> dict[str, Any]:
