@@ -26,7 +26,9 @@ pixel sigmas.
 
 Speed: :func:`~laserkit.apps.track.locate_dot` (detection in both images and triangulation) on
 640x480 pairs, CPU time (``process_time``) of a process pinned to one core with OpenCV on one
-thread, medians of repeats, beside a plain copy of both frames and an HSV conversion of both.
+thread, medians of repeats, beside a plain copy of both frames and an HSV conversion of both;
+with the right image searched along the left detections' epipolar curves (the default) and in
+full.
 """
 
 from __future__ import annotations
@@ -78,10 +80,13 @@ def _cases(quick: bool) -> list[dict[str, Any]]:
     return out
 
 
-def render_cases(quick: bool = False) -> list[dict[str, Any]]:
-    """Render every case once: the expected signal of both images, the sensor, and the truth."""
+def render_cases(quick: bool = False, lighting: Sequence[str] | None = None) -> list[dict[str, Any]]:
+    """Render every case (or those of the given lighting presets) once: the expected signal of both
+    images, the sensor, and the truth."""
     out = []
     for c in _cases(quick):
+        if lighting is not None and c["lighting"] not in lighting:
+            continue
         w = TrackWorld(distance_mm=c["distance_mm"], board_tilt_deg=c["tilt_deg"], lighting=c["lighting"])
         q = np.zeros(3)
         target = w.on_board(c["ab_mm"])
@@ -217,18 +222,20 @@ def _speed(cases: list[dict[str, Any]], methods: Sequence[str], repeats: int, ga
                                                      cv2.cvtColor(b, cv2.COLOR_RGB2HSV))), repeats, inner=5) / n
         rows = []
         for m in methods:
-            opts = DetectOptions(method=m, electrons_per_dn=gain)
+            for band in (True, False):
+                opts = DetectOptions(method=m, electrons_per_dn=gain, epipolar_search=band)
 
-            def loc(a: np.ndarray, b: np.ndarray, opts: DetectOptions = opts) -> None:
-                try:
-                    locate_dot(rig, a, b, opts)
-                except EstimationError:
-                    pass
+                def loc(a: np.ndarray, b: np.ndarray, opts: DetectOptions = opts) -> None:
+                    try:
+                        locate_dot(rig, a, b, opts)
+                    except EstimationError:
+                        pass
 
-            t = _cpu_median(over_pairs(loc), repeats) / n
-            det = _cpu_median(over_pairs(lambda a, b, opts=opts: (opts.detect(a), opts.detect(b))), repeats) / n
-            rows.append({"method": m, "pair_ms": 1e3 * t, "pairs_per_s": 1.0 / t, "detect_pair_ms": 1e3 * det,
-                         "triangulate_ms": 1e3 * max(t - det, 0.0), "ratio_to_copy": t / copy_s})
+                t = _cpu_median(over_pairs(loc), repeats) / n
+                left = _cpu_median(over_pairs(lambda a, b, opts=opts: opts.detect(a)), repeats) / n
+                rows.append({"method": m, "epipolar_search": band, "pair_ms": 1e3 * t, "pairs_per_s": 1.0 / t,
+                             "left_detect_ms": 1e3 * left, "rest_ms": 1e3 * max(t - left, 0.0),
+                             "ratio_to_copy": t / copy_s})
         return {"frame": [480, 640], "pairs": n, "copy_pair_ms": 1e3 * copy_s, "hsv_pair_ms": 1e3 * hsv_s,
                 "methods": rows}
     finally:
@@ -238,6 +245,15 @@ def _speed(cases: list[dict[str, Any]], methods: Sequence[str], repeats: int, ga
 
 
 # ---------------------------------------------------------------------------------- run
+def speed_only(methods: Sequence[str] = METHODS, repeats: int = 15) -> dict[str, Any]:
+    """Only the speed table (renders the office-light cases it uses): to measure again when the
+    machine is quiet."""
+    cases = render_cases(False, lighting=("office",))
+    sensor = cases[0]["scene"].sensor
+    return {"speed": _speed(cases, methods, repeats, sensor.full_well_e / sensor.max_dn),
+            "load_avg": list(os.getloadavg()) if hasattr(os, "getloadavg") else None}
+
+
 def run(*, quick: bool = False, methods: Sequence[str] = METHODS, draws: int | None = None,
         speed_repeats: int | None = None) -> dict[str, Any]:
     """Detection, 3D accuracy and speed; a JSON-ready dict (see :func:`format_markdown`).
@@ -278,6 +294,21 @@ def run(*, quick: bool = False, methods: Sequence[str] = METHODS, draws: int | N
 
 
 # ---------------------------------------------------------------------------------- output
+def _speed_markdown(sp: dict[str, Any]) -> str:
+    out = [f"### Speed (640x480 pairs, one core, CPU time, median of repeats over {sp['pairs']} pairs)", "",
+           f"Baselines per pair: copy of both frames {1e3 * sp['copy_pair_ms']:.0f} us, HSV conversion of both "
+           f"{sp['hsv_pair_ms']:.2f} ms. locate = detection in both images + pairing + triangulation; the right "
+           "image is searched along the epipolar curves of the left detections (band) or in full.", "",
+           "| method | right image | locate ms/pair | pairs/s | left detection ms | right + triangulation ms "
+           "| x copy |",
+           "|---|---|---|---|---|---|---|"]
+    for r in sp["methods"]:
+        out.append(f"| {r['method']} | {'band' if r['epipolar_search'] else 'full'} | {r['pair_ms']:.2f} | "
+                   f"{r['pairs_per_s']:.0f} | {r['left_detect_ms']:.2f} | {r['rest_ms']:.2f} | "
+                   f"{r['ratio_to_copy']:.0f} |")
+    return "\n".join(out)
+
+
 def format_markdown(res: dict[str, Any]) -> str:
     """The Markdown tables of a :func:`run` result."""
     methods = list(dict.fromkeys(r["method"] for r in res["detection"]))
@@ -312,15 +343,7 @@ def format_markdown(res: dict[str, Any]) -> str:
         out.append(f"| {r['method']} | {d} | {100 * r['located']:.1f}% ({r['n']}) | {r['rms_error_mm']:.3f} | "
                    f"{r['rms_predicted_mm']:.3f} | {ratio} | {r['rms_z_error_mm']:.3f} / "
                    f"{r['rms_predicted_z_mm']:.3f} | {md} |")
-    sp = res["speed"]
-    out += ["", f"### Speed (640x480 pairs, one core, CPU time, median of repeats over {sp['pairs']} pairs)", "",
-            f"Baselines per pair: copy of both frames {1e3 * sp['copy_pair_ms']:.0f} us, HSV conversion of both "
-            f"{sp['hsv_pair_ms']:.2f} ms.", "",
-            "| method | locate ms/pair | pairs/s | detection ms/pair | triangulation ms | x copy |",
-            "|---|---|---|---|---|---|"]
-    for r in sp["methods"]:
-        out.append(f"| {r['method']} | {r['pair_ms']:.2f} | {r['pairs_per_s']:.0f} | {r['detect_pair_ms']:.2f} | "
-                   f"{r['triangulate_ms']:.2f} | {r['ratio_to_copy']:.0f} |")
+    out += ["", _speed_markdown(res["speed"])]
     m = res["machine"]
     out += ["", f"Machine: {m['processor']}, {m['cpus']} CPUs, Python {m['python']}, numpy {m['numpy']}, "
                 f"load average {m['load_avg']}; `{res['command']}`, {res['elapsed_s']:.0f} s."]
@@ -332,8 +355,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="a smaller, faster run")
     ap.add_argument("--json", action="store_true", help="print one JSON object instead of Markdown")
     ap.add_argument("--methods", default=",".join(METHODS), help="comma-separated methods (default: all)")
+    ap.add_argument("--speed-only", action="store_true", help="only the speed table")
     args = ap.parse_args(argv)
-    res = run(quick=args.quick, methods=[m.strip() for m in args.methods.split(",") if m.strip()])
+    methods = [m.strip() for m in args.methods.split(",") if m.strip()]
+    if args.speed_only:
+        res = speed_only(methods)
+        print(json.dumps(res) if args.json else _speed_markdown(res["speed"]) + f"\n\nLoad average {res['load_avg']}.")
+        return 0
+    res = run(quick=args.quick, methods=methods)
     print(json.dumps(res) if args.json else format_markdown(res))
     return 0
 

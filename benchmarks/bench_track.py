@@ -154,7 +154,7 @@ def plot(res: dict[str, Any], path: str | os.PathLike[str]) -> Path:
     a.set_xlabel("board distance, mm")
     a.set_ylabel("hit error on the board, mm")
     a.set_yscale("log")
-    a.axhline(3.0, color="grey", lw=0.8, ls="--")
+    a.axhline(3.0, color="grey", lw=0.8, ls="--", label="3 mm")
     a.set_title("Hit error against distance")
     a.legend(fontsize=7)
     rot = np.array([r["rotation_deg"] for r in res["by_rotation"]])
@@ -179,8 +179,12 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--quick", action="store_true", help="a smaller, faster run")
     ap.add_argument("--json", action="store_true", help="print one JSON object instead of Markdown")
     ap.add_argument("--figure", default=str(DEFAULT_FIGURE), help="PNG to write (default: %(default)s)")
+    ap.add_argument("--replot", default=None, metavar="JSON", help="redraw the figure from a saved --json result")
     args = ap.parse_args(argv)
-    res = run(quick=args.quick)
+    if args.replot:
+        res = json.loads(Path(args.replot).read_text())
+    else:
+        res = run(quick=args.quick)
     res["figure"] = str(plot(res, args.figure))
     print(json.dumps(res) if args.json else format_markdown(res) + f"\n\nFigure: {res['figure']}")
     return 0

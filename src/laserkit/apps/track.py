@@ -54,6 +54,7 @@ __all__ = [
     "DetectOptions",
     "DotLocation",
     "locate_dot",
+    "epipolar_band",
     "load_hand_eye",
     "save_hand_eye",
     "TrackOptions",
@@ -90,6 +91,12 @@ class DetectOptions:
         Candidates kept per image for the stereo pairing.
     max_epipolar_px : float
         Epipolar gate of the pairing, px.
+    epipolar_search : bool
+        Look for the dot in the right image only along the epipolar curves of the left
+        detections (a band of +-``max_epipolar_px + 18`` px, from ``min_range_mm`` to infinity);
+        the whole right image is searched only when that finds nothing (to say why).
+    min_range_mm : float
+        Nearest dot the epipolar search expects, mm from the left camera.
     """
 
     color: str = "green"
@@ -99,6 +106,8 @@ class DetectOptions:
     electrons_per_dn: float | str | None = "auto"
     max_candidates: int = 5
     max_epipolar_px: float = DEFAULT_MAX_EPIPOLAR_PX
+    epipolar_search: bool = True
+    min_range_mm: float = 150.0
 
     def __post_init__(self) -> None:
         if self.color not in ("green", "red"):
@@ -111,6 +120,8 @@ class DetectOptions:
             raise InputError(f"DetectOptions max_candidates: expected an integer >= 1, got {self.max_candidates!r}")
         if not self.max_epipolar_px > 0:
             raise InputError(f"DetectOptions max_epipolar_px must be > 0, got {self.max_epipolar_px}")
+        if not self.min_range_mm > 0:
+            raise InputError(f"DetectOptions min_range_mm must be > 0, got {self.min_range_mm}")
 
     def detect(self, image: NDArray) -> SpotResult:
         return detect_spots(image, (self.color,), method=self.method, template_radius_px=self.template_radius_px,
@@ -183,6 +194,57 @@ def _why(res: SpotResult, limit: int = 2) -> str:
     return f"{len(res.rejected)} candidate(s) rejected: " + "; ".join(reasons[:limit]) + more
 
 
+_BAND_MARGIN_PX = 18  # the band around an epipolar curve: room for the largest template and refine's window
+
+
+def epipolar_band(rig: StereoRig, left_px: ArrayLike, *, max_epipolar_px: float = DEFAULT_MAX_EPIPOLAR_PX,
+                  min_range_mm: float = 150.0) -> tuple[int, int, int, int] | None:
+    """Bounding box ``(x0, y0, x1, y1)`` (px, x1/y1 exclusive) of the right image where the point
+    seen at ``left_px`` can appear: its epipolar curve (with distortion) for depths from
+    ``min_range_mm`` to infinity, widened by ``max_epipolar_px + 18`` px; None when it misses
+    the image."""
+    import cv2
+
+    uv = np.asarray(left_px, dtype=np.float64).reshape(1, 1, 2)
+    xy = cv2.undistortPoints(uv, rig.left.K, rig.left.dist).reshape(2)
+    ray = np.array([xy[0], xy[1], 1.0])
+    z = np.geomspace(min_range_mm, 1e7, 32)
+    p_right = (z[:, None] * ray[None, :]) @ rig.R.T + rig.T_mm
+    p_right = p_right[p_right[:, 2] > 1.0]
+    if p_right.shape[0] == 0:
+        return None
+    pr = rig.right.project_raw(p_right)
+    W, H = rig.right.size
+    m = max_epipolar_px + _BAND_MARGIN_PX
+    x0, y0 = int(np.floor(pr[:, 0].min() - m)), int(np.floor(pr[:, 1].min() - m))
+    x1, y1 = int(np.ceil(pr[:, 0].max() + m)) + 1, int(np.ceil(pr[:, 1].max() + m)) + 1
+    x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, W), min(y1, H)
+    if x1 - x0 < 16 or y1 - y0 < 16:
+        return None
+    return x0, y0, x1, y1
+
+
+def _detect_in_bands(opt: DetectOptions, rig: StereoRig, right: NDArray, left_spots: tuple[Spot, ...]
+                     ) -> list[Spot]:
+    """Right-image detections inside the epipolar bands of the left detections (deduplicated)."""
+    import dataclasses
+
+    found: list[Spot] = []
+    boxes: list[tuple[int, int, int, int]] = []
+    for s in left_spots:
+        box = epipolar_band(rig, s.uv, max_epipolar_px=opt.max_epipolar_px, min_range_mm=opt.min_range_mm)
+        if box is None or box in boxes:
+            continue
+        boxes.append(box)
+        x0, y0, x1, y1 = box
+        res = opt.detect(np.ascontiguousarray(right[y0:y1, x0:x1]))
+        for r in res.of_color(opt.color):
+            r = dataclasses.replace(r, u=r.u + x0, v=r.v + y0)
+            if all((r.u - q.u) ** 2 + (r.v - q.v) ** 2 > 1.0 for q in found):
+                found.append(r)
+    return found
+
+
 def locate_dot(rig: StereoRig, left_image: NDArray, right_image: NDArray,
                options: DetectOptions | None = None) -> DotLocation:
     """Find the dot in a stereo pair and triangulate it (left camera frame).
@@ -190,7 +252,9 @@ def locate_dot(rig: StereoRig, left_image: NDArray, right_image: NDArray,
     Each image gives up to ``options.max_candidates`` detections of the colour; the pair used is
     the one within the epipolar gate with the largest product of confidences (so a second dot of
     the same colour elsewhere does not confuse the match), then triangulated with the
-    detections' own ``sigma_px``.
+    detections' own ``sigma_px``. With ``options.epipolar_search`` (default) the right image is
+    searched only in the bands where the left detections can appear (:func:`epipolar_band`),
+    about a tenth of it; the whole image only when that finds nothing.
 
     Parameters
     ----------
@@ -214,8 +278,14 @@ def locate_dot(rig: StereoRig, left_image: NDArray, right_image: NDArray,
     opt = options or DetectOptions()
     left = _check_image(left_image, rig.left.size, "left")
     right = _check_image(right_image, rig.right.size, "right")
-    rl, rr = opt.detect(left), opt.detect(right)
-    sl, sr = rl.of_color(opt.color), rr.of_color(opt.color)
+    rl = opt.detect(left)
+    sl = rl.of_color(opt.color)
+    sr: tuple[Spot, ...] = ()
+    if sl and opt.epipolar_search:
+        sr = tuple(_detect_in_bands(opt, rig, right, sl))
+    if not sr:  # the whole right image: a dot elsewhere, or the reason there is none
+        rr = opt.detect(right)
+        sr = rr.of_color(opt.color)
     c, m = opt.color, opt.method
     if not sl and not sr:
         raise EstimationError(f"no {c} dot in either image ({m}; left: {_why(rl)}; right: {_why(rr)})")

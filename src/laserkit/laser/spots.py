@@ -440,7 +440,7 @@ LASER_RGB: dict[str, tuple[float, float, float]] = {"red": (1.0, 0.037, 0.0), "g
 #: OpenCV 8-bit hue windows (0..180). Green reaches yellow (30): red light on a green dot.
 HSV_HUES: dict[str, tuple[tuple[int, int], ...]] = {"green": ((25, 95),), "red": ((0, 12), (165, 180))}
 
-_COARSE_MIN_SIDE = 240  # images at least this large are searched at half resolution first
+_COARSE_MIN_SIDE = 240  # images at least this large are searched at reduced resolution first
 _MAX_CANDIDATES = 64
 
 
@@ -630,39 +630,63 @@ def _censored_fit(cmap: NDArray | _LazyContrast, img: NDArray, u0: float, v0: fl
     k = ring.size // 2
     bg = float(np.partition(ring, k)[k])
     zb = z - bg
-    s2 = max(radius, 0.7) ** 2  # the half-maximum radius of the clipped spot: wider than the Gaussian's
-    p = np.array([max(3.0 * float(zb.max()), 1.0), u0, v0, 1.0 / s2, 0.0, 1.0 / s2, bg])
+    top = max(float(zb.max()), 1e-6)
+    s2 = max(radius, 0.7) ** 2
+    amp = 3.0 * top
+    # Amplitude and width from the flank: ln(w) = ln(A) - r^2 / (2 s^2) by linear least squares on
+    # the unclipped pixels between 15 % and 85 % of the highest. Amplitude and width are strongly
+    # correlated in the fit; starting there instead of at a guess halves the iterations.
+    fl = (zb > 0.15 * top) & (zb < 0.85 * top)
+    if np.count_nonzero(fl) >= 5:
+        r2 = (x[fl] - u0) ** 2 + (y[fl] - v0) ** 2
+        lw = np.log(zb[fl])
+        dr = r2 - r2.mean()
+        den = float(dr @ dr)
+        if den > 0:
+            slope = float(dr @ (lw - lw.mean())) / den
+            if slope < -1e-3:
+                s2 = float(np.clip(-0.5 / slope, 0.2, 100.0))
+                amp = float(np.clip(np.exp(lw.mean() - slope * r2.mean()), top, 1e3 * top))
+    p = np.array([amp, u0, v0, 1.0 / s2, 0.0, 1.0 / s2, bg])
     wgt = 1.0 / (noise_dn**2 + shot_per_dn * np.maximum(zb, 0.0))
-    J = np.empty((z.size, 7))
-    J[:, 6] = 1.0
+    # Jacobian rows (7, N): d/dA, d/du, d/dv, d/da11, d/da12, d/da22, d/db; few, large array
+    # operations per iteration (the cost here is numpy's per-call overhead, not arithmetic).
+    Q = np.empty((7, z.size))
+    Q[6] = 1.0
+    XY = np.stack([x, y])
+    sw, swz = float(wgt.sum()), float(wgt @ z)
+    quad = np.array([-0.5, -1.0, -0.5])[:, None]
 
-    def model(p: NDArray) -> NDArray:  # residuals; fills J
-        A, u, v, a11, a12, a22, b = p
-        dx, dy = x - u, y - v
-        dxx, dxy, dyy = dx * dx, dx * dy, dy * dy
-        e = np.exp(-0.5 * (a11 * dxx + 2.0 * a12 * dxy + a22 * dyy))
-        Ae = A * e
-        J[:, 0] = e
-        J[:, 1] = Ae * (a11 * dx + a12 * dy)
-        J[:, 2] = Ae * (a12 * dx + a22 * dy)
-        J[:, 3] = -0.5 * Ae * dxx
-        J[:, 4] = -Ae * dxy
-        J[:, 5] = -0.5 * Ae * dyy
-        return Ae + b - z
+    def model(p: NDArray) -> NDArray:  # residuals; fills Q; sets p's amplitude and background
+        u, v, a11, a12, a22 = p[1:6]
+        D = XY - np.array([[u], [v]])
+        Q[3:6] = D[[0, 0, 1]] * D[[0, 1, 1]]  # dx^2, dx dy, dy^2
+        e = np.exp(np.array([-0.5 * a11, -a12, -0.5 * a22]) @ Q[3:6])
+        # Amplitude and background enter linearly: solve them exactly for this shape (variable
+        # projection; the amplitude is the slow direction of the fit otherwise).
+        we = wgt * e
+        s_ee, s_e, s_ez = float(we @ e), float(we.sum()), float(we @ z)
+        det = s_ee * sw - s_e * s_e
+        if det > 1e-12 * s_ee * sw:
+            p[0] = (s_ez * sw - s_e * swz) / det
+            p[6] = (s_ee * swz - s_e * s_ez) / det
+        Ae = p[0] * e
+        Q[0] = e
+        Q[1:3] = np.array([[a11, a12], [a12, a22]]) @ D
+        Q[1:3] *= Ae
+        Q[3:6] *= quad * Ae
+        return Ae + (p[6] - z)
 
     r = model(p)
-    Jp = J.copy()
+    Jp = Q.copy()
     cost = float(wgt @ (r * r))
     lam = 1e-3
-    eye = np.eye(7, dtype=bool)
     for _ in range(iterations):
-        JW = Jp * wgt[:, None]
-        N = JW.T @ Jp
-        g = JW.T @ r
-        Nd = N.copy()
-        Nd[eye] *= 1.0 + lam
+        JW = Jp * wgt
+        N = JW @ Jp.T
+        g = JW @ r
         try:
-            step = -np.linalg.solve(Nd, g)
+            step = -np.linalg.solve(N + lam * np.diag(np.diag(N)), g)
         except np.linalg.LinAlgError:
             break
         pn = p + step
@@ -674,7 +698,7 @@ def _censored_fit(cmap: NDArray | _LazyContrast, img: NDArray, u0: float, v0: fl
         if cn < cost:
             done = abs(step[1]) + abs(step[2]) < 1e-3  # px; a tenth of the best centre's sigma
             p, r, cost, lam = pn, rn, cn, max(lam / 10.0, 1e-7)
-            Jp[:] = J
+            Jp[:] = Q
             if done:
                 break
         else:
@@ -685,7 +709,7 @@ def _censored_fit(cmap: NDArray | _LazyContrast, img: NDArray, u0: float, v0: fl
         raise EstimationError(f"saturated spot at ({u0:.1f}, {v0:.1f}): the fit moved {abs(p[1] - u0):.1f}, "
                               f"{abs(p[2] - v0):.1f} px away")
     try:
-        cov = np.linalg.inv((Jp * wgt[:, None]).T @ Jp)
+        cov = np.linalg.inv((Jp * wgt) @ Jp.T)
     except np.linalg.LinAlgError:
         raise EstimationError(f"saturated spot at ({u0:.1f}, {v0:.1f}): degenerate fit") from None
     var = 0.5 * (cov[1, 1] + cov[2, 2])
@@ -822,8 +846,10 @@ def _template_candidates(img: NDArray, color: str, cmap: _LazyContrast, noise: f
 
     H, W = img.shape[:2]
     t_full = _check_template(template) if template is not None else _template(radius_px)
-    f = 2 if min(H, W) >= _COARSE_MIN_SIDE else 1
-    small = cv2.resize(img, (W // f, H // f), interpolation=cv2.INTER_AREA) if f > 1 else img
+    f = 4 if min(H, W) >= 2 * _COARSE_MIN_SIDE else 2 if min(H, W) >= _COARSE_MIN_SIDE else 1
+    small = img
+    for _ in range(f.bit_length() - 1):  # halvings: one 4x INTER_AREA resize is 4x slower than two 2x
+        small = cv2.resize(small, (small.shape[1] // 2, small.shape[0] // 2), interpolation=cv2.INTER_AREA)
     cs = np.ascontiguousarray(colour_contrast(small, color))
     noise_s = _noise_sparse(cs)
     if f == 1:
