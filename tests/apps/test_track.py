@@ -15,6 +15,7 @@ from laserkit.apps.track import (
     StereoCapture,
     Tracker,
     TrackOptions,
+    epipolar_band,
     load_hand_eye,
     locate_dot,
     open_source,
@@ -247,3 +248,29 @@ def test_error_stats():
     assert s["n"] == 3 and s["median"] == 2.0 and s["max"] == 3.0
     assert s["rms"] == pytest.approx(math.sqrt(14 / 3))
     assert error_stats([])["median"] is None
+
+
+def test_epipolar_band_holds_the_right_image_of_the_point():
+    w = TrackWorld()
+    rig = w.rig
+    rng = np.random.default_rng(4)
+    for _ in range(10):
+        z = rng.uniform(300.0, 5000.0)
+        p = np.array([rng.uniform(-0.2, 0.2) * z, rng.uniform(-0.15, 0.15) * z, z])
+        ul = rig.left.project(p)[0]
+        ur = rig.right.project(rig.right_from_left.apply(p))[0]
+        box = epipolar_band(rig, ul)
+        assert box is not None
+        x0, y0, x1, y1 = box
+        assert x0 + 18 <= ur[0] < x1 - 18 or x0 == 0 or x1 == rig.right.width
+        assert y0 + 18 <= ur[1] < y1 - 18
+        assert (y1 - y0) < 80  # a band, not the image
+
+
+def test_band_search_finds_the_same_dot_as_a_full_search(pair):
+    w, left, right, _, _ = pair
+    a = locate_dot(w.rig, left, right, DetectOptions(epipolar_search=True))
+    b = locate_dot(w.rig, left, right, DetectOptions(epipolar_search=False))
+    # The same detection; only the noise estimate (of the band, not the whole image) differs a little.
+    np.testing.assert_allclose(a.point_mm, b.point_mm, atol=0.05 * a.triangulation.position_std_mm[0])
+    assert a.right.sigma_px == pytest.approx(b.right.sigma_px, rel=0.2)
