@@ -47,7 +47,7 @@ from laserkit.errors import DeviceError, EstimationError, InputError
 from laserkit.geometry import Pose
 from laserkit.laser.spots import Spot, SpotResult, detect_spots
 from laserkit.robot.arm import Arm
-from laserkit.robot.pointing import UnreachableError
+from laserkit.robot.pointing import Policy, UnreachableError
 from laserkit.triangulation.two_view import DEFAULT_MAX_EPIPOLAR_PX, Triangulation, triangulate
 
 __all__ = [
@@ -281,23 +281,25 @@ def locate_dot(rig: StereoRig, left_image: NDArray, right_image: NDArray,
     rl = opt.detect(left)
     sl = rl.of_color(opt.color)
     sr: tuple[Spot, ...] = ()
+    rr: SpotResult | None = None
     if sl and opt.epipolar_search:
         sr = tuple(_detect_in_bands(opt, rig, right, sl))
     if not sr:  # the whole right image: a dot elsewhere, or the reason there is none
         rr = opt.detect(right)
         sr = rr.of_color(opt.color)
     c, m = opt.color, opt.method
+    why_r = _why(rr) if rr is not None else "no candidate"  # (rr is set whenever sr is empty)
     if not sl and not sr:
-        raise EstimationError(f"no {c} dot in either image ({m}; left: {_why(rl)}; right: {_why(rr)})")
+        raise EstimationError(f"no {c} dot in either image ({m}; left: {_why(rl)}; right: {why_r})")
     if not sl:
         raise EstimationError(f"{c} dot in the right image only: none in the left ({m}; {_why(rl)})")
     if not sr:
-        raise EstimationError(f"{c} dot in the left image only: none in the right ({m}; {_why(rr)})")
+        raise EstimationError(f"{c} dot in the left image only: none in the right ({m}; {why_r})")
     if len(sl) == 1 and len(sr) == 1:
         a, b = sl[0], sr[0]
     else:
-        ia, ib = np.meshgrid(np.arange(len(sl)), np.arange(len(sr)), indexing="ij")
-        ia, ib = ia.ravel(), ib.ravel()
+        ga, gb = np.meshgrid(np.arange(len(sl)), np.arange(len(sr)), indexing="ij")
+        ia, ib = ga.ravel(), gb.ravel()
         epi = epipolar_distances(rig, np.array([sl[i].uv for i in ia]), np.array([sr[j].uv for j in ib]))
         ok = np.flatnonzero(epi <= opt.max_epipolar_px)
         if ok.size == 0:
@@ -362,7 +364,7 @@ class TrackOptions:
     servo_ids: tuple[int, ...] = (1, 2, 3)
     max_speed_rad_s: float = 2.0
     move_timeout_s: float = 5.0
-    policy: str = "nearest"
+    policy: Policy = "nearest"
     tick_aware: bool = True
 
     def __post_init__(self) -> None:

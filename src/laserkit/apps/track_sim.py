@@ -69,6 +69,7 @@ from laserkit.robot.pointing import UnreachableError
 from laserkit.sim.lasers import Beam
 from laserkit.sim.scene import Lighting, PointLight, Scene, SceneCamera
 from laserkit.sim.sensor import Sensor
+from laserkit.sim.spectrum import LASER_COLORS
 from laserkit.sim.surfaces import PlanePatch
 from laserkit.sim.textures import Constant
 
@@ -230,11 +231,12 @@ class TrackWorld:
         lasers: list[Beam] = []
         if target_world_mm is not None:
             tgt = np.asarray(target_world_mm, dtype=np.float64).reshape(3)
-            lasers.append(Beam(self.pointer_mm, tgt - self.pointer_mm, "green", self.green_power_mw, 1.0, 0.5,
-                               name="green"))
+            lasers.append(Beam(self.pointer_mm, tgt - self.pointer_mm, LASER_COLORS["green"], self.green_power_mw,
+                               1.0, 0.5, name="green"))
         if red:
             o, d = self.arm.beam_in_base(q)
-            lasers.append(Beam(np.asarray(o), np.asarray(d), "red", self.red_power_mw, 1.0, 0.5, name="red"))
+            lasers.append(Beam(np.asarray(o), np.asarray(d), LASER_COLORS["red"], self.red_power_mw, 1.0, 0.5,
+                               name="red"))
         ambient, spec = LIGHTING[self.lighting]
         points = (_lamp(self.distance_mm, ambient, spec),) if spec > 0 else ()
         return Scene(self.cameras(q), (board, wall), tuple(lasers), Lighting(ambient, points=points), self.sensor,
@@ -281,7 +283,8 @@ def simulate_hand_eye(world: TrackWorld, *, views: int = 20, corner_noise_px: fl
     base_from_board = Pose.from_rt(axes, centre - axes @ [(cols - 1) * sq / 2, (rows - 1) * sq / 2, 0.0],
                                    "base", "board")
     arm = world.arm
-    base_from_tool, cam_from_board = [], []
+    base_from_tool: list[Pose] = []
+    cam_from_board: list[Pose] = []
     for _ in range(50 * views):
         if len(base_from_tool) == views:
             break
@@ -409,7 +412,7 @@ class SimResult:
     images: tuple[str, ...] = ()
 
 
-def error_stats(values: Sequence[float]) -> dict[str, float | int | None]:
+def error_stats(values: Sequence[float | None]) -> dict[str, float | int | None]:
     """median, mean, RMS, 90th percentile, max and count of errors (None when empty)."""
     a = np.asarray([v for v in values if v is not None and np.isfinite(v)], dtype=np.float64)
     if a.size == 0:

@@ -409,9 +409,9 @@ def triangulate(
 
     X = _midpoint(rig, xl, xr) if method == "midpoint" else _dlt(rig, xl, xr)
     if method == "optimal":
-        bad = ~_in_front(rig, X)
-        if bad.any():  # DLT sign ambiguity or a near-parallel pair: start from the midpoint instead
-            X[bad] = _midpoint(rig, xl[bad], xr[bad])
+        behind = ~_in_front(rig, X)
+        if behind.any():  # DLT sign ambiguity or a near-parallel pair: start from the midpoint instead
+            X[behind] = _midpoint(rig, xl[behind], xr[behind])
     front = _in_front(rig, X)
     if not front.all():
         k = int(np.flatnonzero(~front)[0])
