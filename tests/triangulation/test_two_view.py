@@ -208,3 +208,17 @@ def test_internal_models_agree_with_the_camera(rng):
     np.testing.assert_allclose(
         _epipolar_px(rig, rig.left.normalized_from_pixels(ul), rig.right.normalized_from_pixels(ur)),
         epipolar_distances(rig, ul, ur), atol=1e-9)
+
+
+def test_single_point_fast_path_equals_the_vectorised_one(rng):
+    """One point goes through a plain-float Gauss-Newton; it gives what the array code gives."""
+    rig = webcam_rig()
+    P = points(rng, 6)
+    ul, ur = pixels(rig, P)
+    ul, ur = ul + rng.normal(0, 0.2, ul.shape), ur + rng.normal(0, 0.2, ur.shape)
+    many = triangulate(rig, ul, ur, sigma_left_px=0.1, sigma_right_px=0.3)
+    for k in range(6):
+        one = triangulate(rig, ul[k], ur[k], sigma_left_px=0.1, sigma_right_px=0.3)
+        np.testing.assert_allclose(one.points_mm[0], many.points_mm[k], atol=1e-6)
+        np.testing.assert_allclose(one.covariance_mm2[0], many.covariance_mm2[k], rtol=1e-6, atol=1e-12)
+        np.testing.assert_allclose(one.reprojection_error_px[0], many.reprojection_error_px[k], atol=1e-6)

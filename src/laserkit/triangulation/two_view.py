@@ -218,6 +218,24 @@ def _project_jac(prm: NDArray[np.float64], P: NDArray[np.float64]) -> tuple[NDAr
     return uv, J
 
 
+def _proj1(prm: list[float], X: float, Y: float, Z: float) -> tuple[float, float, tuple[float, ...]]:
+    """One point through one camera in plain floats: (u, v, (du/dX, du/dY, du/dZ, dv/dX, dv/dY, dv/dZ))."""
+    fx, fy, cx, cy, k1, k2, p1, p2, k3 = prm
+    iz = 1.0 / Z
+    x, y = X * iz, Y * iz
+    xx, yy, xy = x * x, y * y, x * y
+    r2 = xx + yy
+    rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    drad = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
+    u = fx * (x * rad + 2.0 * p1 * xy + p2 * (r2 + 2.0 * xx)) + cx
+    v = fy * (y * rad + p1 * (r2 + 2.0 * yy) + 2.0 * p2 * xy) + cy
+    a = rad + 2.0 * xx * drad + 2.0 * p1 * y + 6.0 * p2 * x
+    b = 2.0 * xy * drad + 2.0 * p1 * x + 2.0 * p2 * y
+    c = rad + 2.0 * yy * drad + 6.0 * p1 * y + 2.0 * p2 * x
+    fxi, fyi = fx * iz, fy * iz
+    return u, v, (fxi * a, fxi * b, -fxi * (a * x + b * y), fyi * b, fyi * c, -fyi * (b * x + c * y))
+
+
 def _project_jac_few(prm: NDArray[np.float64], P: NDArray[np.float64]
                      ) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
     """:func:`_project_jac` for one or two points in plain Python floats: the same formulas,
@@ -227,21 +245,55 @@ def _project_jac_few(prm: NDArray[np.float64], P: NDArray[np.float64]
     prm2 = np.broadcast_to(prm, (m, 9)).tolist()
     uv = np.empty((m, 2))
     J = np.empty((m, 2, 3))
-    for i, ((X, Y, Z), (fx, fy, cx, cy, k1, k2, p1, p2, k3)) in enumerate(zip(P.tolist(), prm2, strict=True)):
-        iz = 1.0 / Z
-        x, y = X * iz, Y * iz
-        xx, yy, xy = x * x, y * y, x * y
-        r2 = xx + yy
-        rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        drad = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
-        uv[i, 0] = fx * (x * rad + 2.0 * p1 * xy + p2 * (r2 + 2.0 * xx)) + cx
-        uv[i, 1] = fy * (y * rad + p1 * (r2 + 2.0 * yy) + 2.0 * p2 * xy) + cy
-        a = rad + 2.0 * xx * drad + 2.0 * p1 * y + 6.0 * p2 * x
-        b = 2.0 * xy * drad + 2.0 * p1 * x + 2.0 * p2 * y
-        c = rad + 2.0 * yy * drad + 6.0 * p1 * y + 2.0 * p2 * x
-        fxi, fyi = fx * iz, fy * iz
-        J[i] = ((fxi * a, fxi * b, -fxi * (a * x + b * y)), (fyi * b, fyi * c, -fyi * (b * x + c * y)))
+    for i, ((X, Y, Z), row) in enumerate(zip(P.tolist(), prm2, strict=True)):
+        u, v, j = _proj1(row, X, Y, Z)
+        uv[i] = u, v
+        J[i] = (j[:3], j[3:])
     return uv, J
+
+
+def _gn_one(c: _RigConstants, X0: NDArray[np.float64], ul: NDArray[np.float64], ur: NDArray[np.float64],
+            sl: float, sr: float) -> tuple[NDArray[np.float64], NDArray[np.float64], list[float], list[float]]:
+    """The optimal method's Gauss-Newton for one point in plain floats (the vectorised loop's
+    ~100 numpy calls cost 0.5 ms for one point; this is the same iteration, tested equal).
+
+    Returns the point, its covariance (3, 3) and the two reprojected pixels.
+    """
+    pl_, pr_ = c.prm.tolist()
+    (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = c.R.tolist()
+    t0, t1, t2 = c.T.tolist()
+    mu = (float(ul[0]), float(ul[1]), float(ur[0]), float(ur[1]))
+    wl, wr = 1.0 / sl, 1.0 / sr
+    X, Y, Z = (float(v) for v in X0)
+
+    def normal(X: float, Y: float, Z: float) -> tuple[NDArray, NDArray, list[float], list[float]]:
+        u1, v1, jl = _proj1(pl_, X, Y, Z)
+        Xr, Yr, Zr = (r00 * X + r01 * Y + r02 * Z + t0, r10 * X + r11 * Y + r12 * Z + t1,
+                      r20 * X + r21 * Y + r22 * Z + t2)
+        u2, v2, jr = _proj1(pr_, Xr, Yr, Zr)
+        # d(u_r)/dX_left = J_r R
+        jr2 = [jr[0] * r00 + jr[1] * r10 + jr[2] * r20, jr[0] * r01 + jr[1] * r11 + jr[2] * r21,
+               jr[0] * r02 + jr[1] * r12 + jr[2] * r22, jr[3] * r00 + jr[4] * r10 + jr[5] * r20,
+               jr[3] * r01 + jr[4] * r11 + jr[5] * r21, jr[3] * r02 + jr[4] * r12 + jr[5] * r22]
+        J = np.array([[wl * jl[0], wl * jl[1], wl * jl[2]], [wl * jl[3], wl * jl[4], wl * jl[5]],
+                      [wr * jr2[0], wr * jr2[1], wr * jr2[2]], [wr * jr2[3], wr * jr2[4], wr * jr2[5]]])
+        r = np.array([wl * (u1 - mu[0]), wl * (v1 - mu[1]), wr * (u2 - mu[2]), wr * (v2 - mu[3])])
+        return J.T @ J, J.T @ r, [u1, v1], [u2, v2]
+
+    A, g, pl, pr = normal(X, Y, Z)
+    for _ in range(_GN_ITERS):
+        try:
+            d = np.linalg.solve(A, -g)
+        except np.linalg.LinAlgError:
+            break
+        if max(abs(d[0]), abs(d[1]), abs(d[2])) < _GN_TOL_MM:
+            break
+        Xn, Yn, Zn = X + float(d[0]), Y + float(d[1]), Z + float(d[2])
+        if not (Zn > 0 and r20 * Xn + r21 * Yn + r22 * Zn + t2 > 0):
+            break
+        X, Y, Z = Xn, Yn, Zn
+        A, g, pl, pr = normal(X, Y, Z)
+    return np.array([[X, Y, Z]]), A[None], pl, pr
 
 
 def _project_both(c: _RigConstants, prm: NDArray[np.float64], X: NDArray[np.float64]
@@ -420,6 +472,10 @@ def triangulate(
             "lies behind a camera or at infinity: the pixels cannot be the same point (wrong correspondence, "
             "or swapped left and right images)")
 
+    if n == 1 and method == "optimal":
+        X, JtJ, pl1, pr1 = _gn_one(const, X[0], ul[0], ur[0], float(sl[0]), float(sr[0]))
+        return _result(X, JtJ, np.array([pl1]), np.array([pr1]), ul, ur, epi, sl, sr, consistent, method,
+                       max_epipolar_px)
     w = np.column_stack([1 / sl, 1 / sl, 1 / sr, 1 / sr])  # (N, 4) weights 1/sigma
     meas = np.hstack([ul, ur])
     pl, Jl, pr, Jr = _project_both(const, prm, X)
@@ -438,6 +494,13 @@ def triangulate(
         pl, Jl, pr, Jr = _project_both(const, prm, X)
         J = np.concatenate([Jl, Jr], axis=1) * w[:, :, None]
         JtJ = np.einsum("nki,nkj->nij", J, J)
+    return _result(X, JtJ, pl, pr, ul, ur, epi, sl, sr, consistent, method, max_epipolar_px)
+
+
+def _result(X: NDArray[np.float64], JtJ: NDArray[np.float64], pl: NDArray[np.float64], pr: NDArray[np.float64],
+            ul: NDArray[np.float64], ur: NDArray[np.float64], epi: NDArray[np.float64], sl: NDArray[np.float64],
+            sr: NDArray[np.float64], consistent: NDArray[np.bool_], method: str, max_epipolar_px: float | None
+            ) -> Triangulation:
     # Parallel rays make JtJ (nearly) singular along the ray: the point is at infinity. Its
     # determinant against the cube of its mean eigenvalue is a cheap condition measure.
     tr = np.einsum("nii->n", JtJ) / 3.0
