@@ -219,6 +219,7 @@ def test_single_point_fast_path_equals_the_vectorised_one(rng):
     many = triangulate(rig, ul, ur, sigma_left_px=0.1, sigma_right_px=0.3)
     for k in range(6):
         one = triangulate(rig, ul[k], ur[k], sigma_left_px=0.1, sigma_right_px=0.3)
-        np.testing.assert_allclose(one.points_mm[0], many.points_mm[k], atol=1e-6)
-        np.testing.assert_allclose(one.covariance_mm2[0], many.covariance_mm2[k], rtol=1e-6, atol=1e-12)
-        np.testing.assert_allclose(one.reprojection_error_px[0], many.reprojection_error_px[k], atol=1e-6)
+        # (the array loop iterates until every point has converged: differences at the 1e-5 tolerance)
+        np.testing.assert_allclose(one.points_mm[0], many.points_mm[k], atol=2e-5)
+        np.testing.assert_allclose(one.covariance_mm2[0], many.covariance_mm2[k], rtol=1e-5, atol=1e-12)
+        np.testing.assert_allclose(one.reprojection_error_px[0], many.reprojection_error_px[k], atol=1e-5)
