@@ -195,6 +195,7 @@ def _why(res: SpotResult, limit: int = 2) -> str:
 
 
 _BAND_MARGIN_PX = 18  # the band around an epipolar curve: room for the largest template and refine's window
+_BAND_DEPTHS = np.geomspace(1.0, 1e5, 12)
 
 
 def epipolar_band(rig: StereoRig, left_px: ArrayLike, *, max_epipolar_px: float = DEFAULT_MAX_EPIPOLAR_PX,
@@ -208,7 +209,7 @@ def epipolar_band(rig: StereoRig, left_px: ArrayLike, *, max_epipolar_px: float 
     uv = np.asarray(left_px, dtype=np.float64).reshape(1, 1, 2)
     xy = cv2.undistortPoints(uv, rig.left.K, rig.left.dist).reshape(2)
     ray = np.array([xy[0], xy[1], 1.0])
-    z = np.geomspace(min_range_mm, 1e7, 32)
+    z = min_range_mm * _BAND_DEPTHS  # the curve is smooth in 1/z: 12 samples to 1e5 times the range
     p_right = (z[:, None] * ray[None, :]) @ rig.R.T + rig.T_mm
     p_right = p_right[p_right[:, 2] > 1.0]
     if p_right.shape[0] == 0:

@@ -441,7 +441,7 @@ LASER_RGB: dict[str, tuple[float, float, float]] = {"red": (1.0, 0.037, 0.0), "g
 HSV_HUES: dict[str, tuple[tuple[int, int], ...]] = {"green": ((25, 95),), "red": ((0, 12), (165, 180))}
 
 _COARSE_MIN_SIDE = 240  # images at least this large are searched at reduced resolution first
-_MAX_CANDIDATES = 64
+_MAX_CANDIDATES = 16  # per colour, strongest first (a real dot dominates its matched filter)
 
 
 @cache
@@ -493,7 +493,7 @@ class _LazyContrast:
         return self.img[key].astype(np.float32) @ self.w
 
 
-def _noise_sparse(cmap: NDArray | _LazyContrast, samples: int = 6_000) -> float:
+def _noise_sparse(cmap: NDArray | _LazyContrast, samples: int = 6_000, floor: float = 0.3) -> float:
     """Robust noise standard deviation of a (mostly background) map from differences of pixels
     a few px apart: like :func:`_noise_sigma` but on ~6 000 samples instead of ~40 000 and with
     the differences' median taken as 0 (they are symmetric on a smooth background), one
@@ -504,7 +504,7 @@ def _noise_sparse(cmap: NDArray | _LazyContrast, samples: int = 6_000) -> float:
     d = np.abs(sub[:, 1:] - sub[:, :-1]).ravel()
     k = d.size // 2
     mad = float(np.partition(d, k)[k]) if d.size else 0.0
-    return max(1.4826 * mad / np.sqrt(2.0), 0.3)
+    return max(1.4826 * mad / np.sqrt(2.0), floor)
 
 
 def _shot_factor(weights: NDArray, color: str) -> float:
@@ -696,7 +696,7 @@ def _censored_fit(cmap: NDArray | _LazyContrast, img: NDArray, u0: float, v0: fl
         rn = model(pn)
         cn = float(wgt @ (rn * rn))
         if cn < cost:
-            done = abs(step[1]) + abs(step[2]) < 1e-3  # px; a tenth of the best centre's sigma
+            done = abs(step[1]) + abs(step[2]) < 2e-3  # px; LM converges fast: the last step is far smaller
             p, r, cost, lam = pn, rn, cn, max(lam / 10.0, 1e-7)
             Jp[:] = Q
             if done:
@@ -830,10 +830,11 @@ def _matched_filter(m: NDArray[np.float32], t: NDArray[np.float32], gaussian: bo
     return cv2.filter2D(m, cv2.CV_32F, (t - np.float32(t_mean)).astype(np.float32), borderType=cv2.BORDER_REPLICATE)
 
 
-def _template_candidates(img: NDArray, color: str, cmap: _LazyContrast, noise: float, template: NDArray | None,
-                         radius_px: float, min_score: float, threshold_sigma: float
-                         ) -> list[tuple[int, int, float]]:
-    """Template matches above ``min_score``, as full-resolution (v, u, TM_CCOEFF_NORMED score).
+def _template_candidates(img: NDArray, color: str, cmap: NDArray | _LazyContrast, noise: float,
+                         template: NDArray | None, radius_px: float, min_score: float, threshold_sigma: float
+                         ) -> list[tuple[int, int, float, float, float]]:
+    """Template matches above ``min_score``, as full-resolution (v, u, TM_CCOEFF_NORMED score, dv, du):
+    the integer position and the subpixel offset of the score's maximum.
 
     Two stages. Search: on the 2x area-downsampled contrast map (full resolution below 240 px),
     the local maxima of the TM_CCOEFF_NORMED numerator (the matched filter of the zero-mean
@@ -851,7 +852,11 @@ def _template_candidates(img: NDArray, color: str, cmap: _LazyContrast, noise: f
     for _ in range(f.bit_length() - 1):  # halvings: one 4x INTER_AREA resize is 4x slower than two 2x
         small = cv2.resize(small, (small.shape[1] // 2, small.shape[0] // 2), interpolation=cv2.INTER_AREA)
     cs = np.ascontiguousarray(colour_contrast(small, color))
-    noise_s = _noise_sparse(cs)
+    # Averaging in uint8 rounds every level to a whole DN: on a smooth board that makes coherent
+    # steps of 1 DN which the MAD of neighbour differences does not see (most differences are 0)
+    # but the matched filter does (dozens of false 5-sigma peaks at 0.3 DN). Rounding adds about
+    # 0.45 DN (uniform, 1/12 DN^2 per channel) to the contrast: the noise is at least that.
+    noise_s = _noise_sparse(cs, floor=0.5 if f > 1 else 0.3)
     if f == 1:
         ts = t_full
     elif template is None:
@@ -880,7 +885,8 @@ def _template_candidates(img: NDArray, color: str, cmap: _LazyContrast, noise: f
     # Spots vary in size with distance, and a saturated spot is wider still and, on a bright
     # background where every channel clips in its core, a ring in the contrast map: synthesised
     # templates are tried at 0.6, 1, 2 and 3 times the radius and the best score counts.
-    temps = [t_full] if template is not None else [_template(radius_px * k) for k in (1.0, 0.6, 2.0, 3.0)]
+    scales = [_template(radius_px * k) for k in (1.0, 0.6, 2.0, 3.0)] if template is None else [t_full]
+    temps = scales
     big = max(max(t.shape) for t in temps)
     m = f + 1  # search margin at full resolution, px
     out = []
@@ -890,7 +896,11 @@ def _template_candidates(img: NDArray, color: str, cmap: _LazyContrast, noise: f
         R = big // 2 + m
         Y0, X0 = max(vc - R, 0), max(uc - R, 0)
         full = np.ascontiguousarray(cmap[Y0 : min(vc + R + 1, H), X0 : min(uc + R + 1, W)])
-        best, at = -1.0, (0, 0)
+        best, at, sub = -1.0, (0, 0), (0.0, 0.0)
+        if len(temps) == 4 and (img[max(vc - 2, 0):vc + 3, max(uc - 2, 0):uc + 3] >= _max_dn(img)).any():
+            temps = [scales[2], scales[0], scales[3], scales[1]]  # saturated: a wide template first
+        else:
+            temps = scales
         for t in temps:
             th, tw = t.shape
             y0, x0 = vc - m - th // 2 - Y0, uc - m - tw // 2 - X0
@@ -898,16 +908,32 @@ def _template_candidates(img: NDArray, color: str, cmap: _LazyContrast, noise: f
             if y0 < 0 or x0 < 0 or y1 > full.shape[0] or x1 > full.shape[1]:
                 continue  # too close to the border for this template
             win = full[y0:y1, x0:x1]
-            _, sc, _, (bi, bj) = cv2.minMaxLoc(cv2.matchTemplate(win, t, cv2.TM_CCOEFF_NORMED))
+            res = cv2.matchTemplate(win, t, cv2.TM_CCOEFF_NORMED)
+            _, sc, _, (bi, bj) = cv2.minMaxLoc(res)
             if float(cv2.meanStdDev(win[bj : bj + th, bi : bi + tw])[1][0, 0]) <= 1.2 * noise:
                 continue  # no contrast in this window (a large one dilutes a small spot): score undefined
             if sc > best:
                 best, at = sc, (Y0 + y0 + bj + th // 2, X0 + x0 + bi + tw // 2)
+                sub = (_vertex(res, bj, bi, 0), _vertex(res, bj, bi, 1))
             if best >= 0.9:
                 break  # a good match at this scale already
         if best >= min_score:
-            out.append((at[0], at[1], float(min(best, 1.0))))
+            out.append((at[0], at[1], float(min(best, 1.0)), *sub))
     return out
+
+
+def _vertex(a: NDArray, j: int, i: int, axis: int) -> float:
+    """Subpixel offset (within +-0.5) of a maximum of ``a`` at (j, i) along an axis: the vertex of
+    the parabola through it and its two neighbours (0 at the border). A start for refine_centre:
+    it converges in fewer iterations from there (its steps shrink by about half per iteration)."""
+    n = a.shape[axis]
+    k = j if axis == 0 else i
+    if not 0 < k < n - 1:
+        return 0.0
+    lo, mid, hi = (float(a[j - 1, i]), float(a[j, i]), float(a[j + 1, i])) if axis == 0 else \
+        (float(a[j, i - 1]), float(a[j, i]), float(a[j, i + 1]))
+    den = lo - 2.0 * mid + hi
+    return float(np.clip(0.5 * (lo - hi) / den, -0.5, 0.5)) if den < 0 else 0.0
 
 
 def detect_spots(
@@ -989,14 +1015,14 @@ def detect_spots(
     excess: dict[str, NDArray | _LazyExcess | _LazyContrast]
     if method == "excess":
         excess = {c: _LazyExcess(img, c) for c in colors} if fast else {c: colour_excess(img, c) for c in colors}
-    else:
+    else:  # the contrast map, computed only around candidates (template: found on a reduced copy)
         excess = {c: _LazyContrast(img, c) for c in colors}
     noise = {c: _noise_sigma(excess[c]) if method == "excess" else _noise_sparse(excess[c])  # type: ignore[arg-type]
              for c in colors}
     H, W = img.shape[:2]
     spots: list[Spot] = []
     rejected: list[Rejection] = []
-    cands: list[tuple[str, int, int, float | None]] = []
+    cands: list[tuple[str, int, int, float | None, float, float]] = []  # colour, v, u, score, dv, du
     if method == "excess":
         pool = 4 if H * W > 1_000_000 else 1
         channels = list(cv2.split(img)) if fast else []
@@ -1009,19 +1035,19 @@ def detect_spots(
             step = max(3, int(np.sqrt(H * W / 40_000)))
             sums_sigma = _noise_sigma(np.asarray(dmap[::step, ::step], np.float32))
             thr = max(p.threshold_sigma * sums_sigma, 3.0 * p.min_peak_dn)
-            cands += [(c, v, u, None) for v, u in _candidates(dmap, thr, pool)]
+            cands += [(c, v, u, None, 0.0, 0.0) for v, u in _candidates(dmap, thr, pool)]
     elif method == "hsv":
         if hsv_min_saturation is None or hsv_min_value is None:
             s_auto, v_auto = hsv_thresholds(img)
         s_min = s_auto if hsv_min_saturation is None else int(hsv_min_saturation)
         v_min = v_auto if hsv_min_value is None else int(hsv_min_value)
         for c in colors:
-            cands += [(c, v, u, None) for v, u in _hsv_candidates(img, c, excess[c], s_min, v_min)]  # type: ignore[arg-type]
+            cands += [(c, v, u, None, 0.0, 0.0) for v, u in _hsv_candidates(img, c, excess[c], s_min, v_min)]  # type: ignore[arg-type]
     else:
         if template is not None:
             _check_template(template)
         for c in colors:
-            cands += [(c, v, u, sc) for v, u, sc in _template_candidates(
+            cands += [(c, *m) for m in _template_candidates(
                 img, c, excess[c], noise[c], template, template_radius_px, min_score, p.threshold_sigma)]  # type: ignore[arg-type]
     shot: dict[str, float] = {}
     if electrons_per_dn is not None:
@@ -1032,7 +1058,7 @@ def detect_spots(
             shot[c] = _shot_factor(wts, c) / gain
 
     seen: list[tuple[str, float, float]] = []
-    for c, v0, u0, score in cands:
+    for c, v0, u0, score, dv, du in cands:
         ex = excess[c]
         # Saturated spots (HSV, template) are measured by the censored fit; for them only the
         # features the rejection rules need are taken here, without refine_centre's iterations.
@@ -1042,7 +1068,7 @@ def detect_spots(
             if fit_saturated:
                 u, v, sig, peak, radius, elong = _spot_features(ex, u0, v0, noise[c])
             else:
-                u, v, sig, peak, radius, elong = refine_centre(ex, u0, v0, noise[c],
+                u, v, sig, peak, radius, elong = refine_centre(ex, u0 + du, v0 + dv, noise[c],
                                                                window_radius_px=p.window_radius_px)
         except EstimationError as exc:
             rejected.append(Rejection(float(u0), float(v0), c, str(exc)))
