@@ -206,7 +206,8 @@ def _speed(cases: list[dict[str, Any]], methods: Sequence[str], repeats: int, ga
         os.sched_setaffinity(0, {min(affinity)})
     try:
         office = [c for c in cases if c["lighting"] == "office"] or cases
-        pool = office[:: max(1, len(office) // 10)][:10]  # office light, spread over the distances
+        pool = [c for d in sorted({c["distance_mm"] for c in office})  # office light, two pairs per distance
+                for c in [c for c in office if c["distance_mm"] == d][:2]]
         pairs = [_frames(c, 99) for c in pool]
         rig = pool[0]["world"].rig
 
