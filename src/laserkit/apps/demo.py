@@ -20,6 +20,7 @@ DEMO_PARTS: tuple[tuple[str, str], ...] = (
     ("inspect", "laserkit.apps.inspect"),
     ("pickcell-scan", "laserkit.apps.scan_demo"),
     ("pickcell", "laserkit.apps.pickcell"),
+    ("track", "laserkit.apps.track_sim"),
 )
 
 

@@ -40,6 +40,8 @@ _COMMAND_MODULES = (
     "laserkit.cli.cmd_bench",
     "laserkit.cli.cmd_scan",
     "laserkit.cli.cmd_cell",
+    "laserkit.cli.cmd_stereo",
+    "laserkit.cli.cmd_track",
 )
 
 
