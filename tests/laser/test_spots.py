@@ -277,3 +277,28 @@ def test_red_dots_are_found_as_red_not_green(rendered):
         # may merge with the green dot's halo in the red map, but never becomes green.
         reds = res.of_color("red")
         assert any(np.linalg.norm(r.uv - case["red"][0]) < 0.3 for r in reds)
+
+
+# ---------------------------------------------------------------------------------- two colours, one place
+def test_core_of_a_heavily_saturated_red_spot_is_not_a_green_spot():
+    # Ten times saturated: red clips while its 4 % leak into green keeps rising, so the core shows
+    # a green excess; it belongs to the red spot.
+    img = spot_image(160.3, 120.6, 6000.0, sigma_px=2.0, color="red")
+    res = detect_spots(img, ("red", "green"), method="excess")
+    assert not res.of_color("green")
+    assert any("part of a red spot" in r.reason for r in res.rejected)
+    (red,) = res.of_color("red")
+    assert abs(red.u - 160.3) < 0.3 and abs(red.v - 120.6) < 0.3
+
+
+def test_green_dot_overlapping_a_brighter_red_dot_is_kept():
+    rng = np.random.default_rng(3)
+    green = spot_image(150.2, 110.4, 600.0, sigma_px=1.5, noise=False).astype(np.float32)
+    red = spot_image(152.0, 113.7, 1500.0, sigma_px=1.5, color="red", noise=False).astype(np.float32)
+    sig = green + red - 60.0  # one background
+    sig = sig + np.sqrt(sig / np.float32(GAIN) + 0.04) * rng.standard_normal(sig.shape, np.float32)
+    img = np.clip(np.rint(sig), 0, 255).astype(np.uint8)
+    for method in ("excess", "template", "hsv"):
+        g = best_green(detect_spots(img, ("green",), method=method))
+        assert g is not None, method
+        assert np.hypot(g.u - 150.2, g.v - 110.4) < 1.5, (method, g)

@@ -1,4 +1,4 @@
-"""``laserkit bench [markers|stereo|scan|stripes|speed]``: accuracy and speed against baselines."""
+"""``laserkit bench [markers|scan|stereo|stripes|speed|track]``: accuracy and speed against baselines."""
 
 from __future__ import annotations
 
@@ -12,8 +12,10 @@ from laserkit.cli._common import add_json_flag, emit, progress_callback
 BENCHES = {
     "markers": "laserkit.bench.markers",
     "scan": "laserkit.bench.scan",
+    "stereo": "laserkit.bench.stereo",
     "stripes": "laserkit.bench.stripes",
     "speed": "laserkit.bench.speed",
+    "track": "laserkit.bench.track",
 }
 
 

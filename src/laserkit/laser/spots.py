@@ -130,7 +130,12 @@ class SpotParams:
     Attributes
     ----------
     threshold_sigma : float
-        Detection threshold in noise standard deviations of the 3x3-smoothed colour-excess map.
+        Detection threshold of the ``excess`` method, in noise standard deviations (at the
+        local brightness) of the 3x3-smoothed colour-excess map.
+    search_sigma : float
+        Detection threshold of the ``template`` search, in noise standard deviations of the
+        matched filter's output on the contrast map (white light cancels there, so one noise
+        level holds and a lower threshold is safe).
     min_peak_dn : float
         Minimum peak above background, DN (guards against under-estimated noise).
     max_radius_px : float
@@ -147,6 +152,7 @@ class SpotParams:
     """
 
     threshold_sigma: float = 6.0
+    search_sigma: float = 5.0
     min_peak_dn: float = 3.0
     max_radius_px: float = 25.0
     max_elongation: float = 3.0
@@ -155,8 +161,9 @@ class SpotParams:
     window_radius_px: float | None = None
 
     def __post_init__(self) -> None:
-        if self.threshold_sigma <= 0 or self.max_radius_px <= 0 or self.max_elongation < 1:
-            raise InputError("SpotParams: threshold_sigma > 0, max_radius_px > 0, max_elongation >= 1 expected")
+        if min(self.threshold_sigma, self.search_sigma, self.max_radius_px) <= 0 or self.max_elongation < 1:
+            raise InputError("SpotParams: threshold_sigma > 0, search_sigma > 0, max_radius_px > 0, "
+                             f"max_elongation >= 1 expected, got {self}")
 
 
 def _check_rgb(image: NDArray) -> NDArray:
@@ -280,8 +287,9 @@ def _noise_model(img: NDArray, color: str) -> _NoiseModel:
     return _NoiseModel(max(a, 0.09), b)
 
 
-def _candidates(dmap: NDArray, thresh: float, pool: int) -> list[tuple[int, int]]:
-    """Local maxima of ``dmap`` above ``thresh``, as full-resolution (v, u).
+def _candidates(dmap: NDArray, thresh: float | NDArray, pool: int) -> list[tuple[int, int]]:
+    """Local maxima of ``dmap`` above ``thresh`` (a number, or one per pixel, shaped like
+    ``dmap``), as full-resolution (v, u).
 
     The threshold mask is any-pooled by ``pool`` (an area resize of the mask, which keeps a
     single hot pixel) so that connected components run on a small image; each component's
@@ -1086,15 +1094,22 @@ def detect_spots(
                 dmap = _detection_map(channels, c)
             else:
                 dmap = cv2.boxFilter(np.asarray(excess[c], np.float32), cv2.CV_32F, (3, 3), normalize=False)
-            # Noise of 3x3 sums of the map: three times the pixel noise (independent pixels);
-            # the first cut uses the quietest (darkest) level, then each candidate is held
-            # against the noise at its own brightness.
+            # Noise of 3x3 sums of the map: three times the pixel noise (independent pixels).
+            # The first cut uses the quietest (darkest) level; where that lets through many
+            # pixels (a bright scene, whose photon noise is several times the dark level's),
+            # every pixel is held against the noise at its own brightness before labelling;
+            # each candidate is then checked at its own brightness.
             nm = noise_model[c]
-            thr = max(p.threshold_sigma * 3.0 * float(nm.sigma(0.0)), 3.0 * p.min_peak_dn)
+            k3 = p.threshold_sigma * 3.0
+            thr: float | NDArray = max(k3 * float(nm.sigma(0.0)), 3.0 * p.min_peak_dn)
+            if nm.b > 0 and np.count_nonzero(dmap > thr) > 1e-3 * H * W:
+                grey = cv2.transform(img, np.full((1, 3), 1.0 / 3.0)).astype(np.float32)
+                bright = cv2.blur(grey, (3, 3))
+                thr = np.maximum(k3 * np.sqrt(np.maximum(nm.a + nm.b * bright, 0.09)), 3.0 * p.min_peak_dn)
             for v, u in _candidates(dmap, thr, pool):
                 win = img[max(v - 1, 0):v + 2, max(u - 1, 0):u + 2].astype(np.float32)
                 b_loc = float(win.mean())
-                if float(dmap[v, u]) > p.threshold_sigma * 3.0 * float(nm.sigma(b_loc)):
+                if float(dmap[v, u]) > k3 * float(nm.sigma(b_loc)):
                     cands.append((c, v, u, None, 0.0, 0.0))
     elif method == "hsv":
         if hsv_min_saturation is None or hsv_min_value is None:
@@ -1108,7 +1123,7 @@ def detect_spots(
             _check_template(template)
         for c in colors:
             cands += [(c, *m) for m in _template_candidates(
-                img, c, excess[c], noise[c], template, template_radius_px, min_score, p.threshold_sigma)]  # type: ignore[arg-type]
+                img, c, excess[c], noise[c], template, template_radius_px, min_score, p.search_sigma)]  # type: ignore[arg-type]
     shot: dict[str, float] = {}
     if electrons_per_dn is not None:
         for c in colors:
@@ -1150,14 +1165,26 @@ def detect_spots(
         brightness = float(chan.max() - np.median(chan))
         color_ratio = peak / max(brightness, 1e-9)
         # A saturated spot of the other colour can show this colour's excess in its core (its
-        # own channel clips while ours keeps rising): the stronger excess names the colour.
+        # own channel clips while ours keeps rising). Where the other colour's channel clips at
+        # the centre and a stronger excess of that colour is centred on this spot (its
+        # top-half centroid: a clipped spot's excess is a ring), the spot is part of it. A dot
+        # beside a brighter dot of the other colour, even overlapping it, is left alone.
         others = [o for o in COLOURS if o != c]
-        own_ex = other_ex = 0.0
-        if method == "excess":  # the contrast map already cancels the other laser colour
+        part_of = False
+        ci, cj = min(max(int(round(v)), 0), H - 1), min(max(int(round(u)), 0), W - 1)
+        core = img[max(ci - 1, 0):ci + 2, max(cj - 1, 0):cj + 2]
+        if method == "excess" and any(bool((core[:, :, _CH[o]] >= maxdn).any()) for o in others):
             pf = patch.astype(np.float32)
-            own_ex = float((pf[:, :, _CH[c]] - 0.5 * (pf.sum(axis=2) - pf[:, :, _CH[c]])).max())
-            other_ex = max(float((pf[:, :, _CH[o]] - 0.5 * (pf.sum(axis=2) - pf[:, :, _CH[o]])).max())
-                           for o in others)
+            tot = pf.sum(axis=2)
+            own_ex = float((pf[:, :, _CH[c]] - 0.5 * (tot - pf[:, :, _CH[c]])).max())
+            for o in others:
+                oe = pf[:, :, _CH[o]] - 0.5 * (tot - pf[:, :, _CH[o]])
+                if float(oe.max()) <= own_ex:
+                    continue
+                w = np.clip(oe - 0.5 * float(oe.max()), 0.0, None)
+                rr, cc_ = np.mgrid[r0:r1, c0:c1]
+                cu, cv = float((w * cc_).sum() / w.sum()), float((w * rr).sum() / w.sum())
+                part_of = part_of or (cu - u) ** 2 + (cv - v) ** 2 < max(radius, 1.5) ** 2
         reason = None
         if peak < p.min_peak_dn:
             reason = f"peak {peak:.1f} DN below {p.min_peak_dn:g} DN"
@@ -1169,7 +1196,7 @@ def detect_spots(
             reason = f"elongated (axis ratio {elong:.1f} > {p.max_elongation:g}): streak or reflection"
         elif color_ratio < p.min_color_ratio and not saturated:
             reason = f"not {c} enough (colour excess {color_ratio:.2f} of brightness): white light or glare"
-        elif other_ex > own_ex:
+        elif part_of:
             reason = f"part of a {others[0]} spot (its {others[0]} excess is stronger)"
         if reason:
             rejected.append(Rejection(u, v, c, reason))
