@@ -45,9 +45,10 @@ def run(args: argparse.Namespace) -> int:
     }
 
     def human(res: dict) -> str:
-        lines = [f"{'part':<10} {'ok':<4} {'time_s':>7}  result"]
+        w = max([4, *(len(part["name"]) for part in res["parts"])])
+        lines = [f"{'part':<{w}} {'ok':<4} {'time_s':>7}  result"]
         for part in res["parts"]:
-            lines.append(f"{part['name']:<10} {'yes' if part['ok'] else 'NO':<4} {part['elapsed_s']:7.1f}  "
+            lines.append(f"{part['name']:<{w}} {'yes' if part['ok'] else 'NO':<4} {part['elapsed_s']:7.1f}  "
                          f"{part['headline']}")
         lines.append(f"report files in {res['out_dir']}/")
         return "\n".join(lines)
