@@ -45,3 +45,21 @@ def test_rotation_helpers():
     np.testing.assert_allclose(Q.T @ Q, np.eye(3), atol=1e-12)
     v, w = np.array([1.0, 2, 3]), np.array([-1.0, 0.5, 2])
     np.testing.assert_allclose(skew(v) @ w, np.cross(v, w))
+
+
+def test_left_jacobian_maps_rotvec_changes_to_small_rotations_about_fixed_axes():
+    from scipy.spatial.transform import Rotation
+
+    from laserkit.geometry import left_jacobian
+
+    rng = np.random.default_rng(4)
+    for phi in (np.zeros(3), np.array([0.0, 0.0, np.radians(60.0)]), rng.normal(0.0, 1.0, 3), np.full(3, 1e-8)):
+        J = left_jacobian(phi)
+        R0 = Rotation.from_rotvec(phi)
+        for k in range(3):
+            d = np.zeros(3)
+            d[k] = 1e-6
+            # Exp(phi + d) Exp(phi)^-1 = Exp(J d) to first order
+            got = (Rotation.from_rotvec(phi + d) * R0.inv()).as_rotvec() / 1e-6
+            np.testing.assert_allclose(got, J[:, k], atol=1e-5)
+    np.testing.assert_allclose(left_jacobian(np.zeros(3)), np.eye(3))

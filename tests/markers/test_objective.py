@@ -91,3 +91,19 @@ def test_json_keys(rng):
     d = estimate_objective(CAM, RIG1, RIG2, s1).to_dict()
     assert {"cam1_from_cam2", "position_mm", "plane", "spots", "method"} <= set(d)
     assert np.allclose(d["position_mm"], truth.t_mm, atol=30)
+
+
+def test_rotation_std_is_of_small_rotations_about_camera_1_axes(rng):
+    # Far from the identity the rotation vector's components are not rotations about camera 1's
+    # axes; the reported std must be those of the rotation error (as pose errors are measured).
+    from laserkit.markers.objective_model import small_rotation_std_rad
+
+    rotvec = Rotation.from_euler("xyz", [60.0, 0.0, 30.0], degrees=True).as_rotvec()
+    A = rng.normal(0.0, 1.0, (9, 9))
+    cov = 1e-4 * (A @ A.T + np.eye(9))
+    draws = rng.multivariate_normal(np.concatenate([np.zeros(3), rotvec, np.zeros(3)]), cov, 20000)[:, 3:6]
+    err = (Rotation.from_rotvec(draws) * Rotation.from_rotvec(rotvec).inv()).as_rotvec()
+    got = small_rotation_std_rad(cov, rotvec)
+    np.testing.assert_allclose(got, err.std(axis=0), rtol=0.03)
+    naive = np.sqrt(np.diag(cov)[3:6])
+    assert np.max(np.abs(naive / err.std(axis=0) - 1.0)) > 0.1  # the rotation vector's own std is off

@@ -10,6 +10,7 @@ from laserkit.geometry.pose import FrameMismatchError, Pose
 from laserkit.geometry.rays import Rays, closest_points_between_lines, normalize
 from laserkit.geometry.rotations import (
     euler_from_matrix,
+    left_jacobian,
     matrix_from_euler,
     matrix_from_rotvec,
     orthonormalize,
@@ -49,4 +50,5 @@ __all__ = [
     "rodrigues",
     "rotation_between",
     "skew",
+    "left_jacobian",
 ]

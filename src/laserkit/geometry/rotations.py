@@ -21,6 +21,7 @@ __all__ = [
     "orthonormalize",
     "rotation_between",
     "skew",
+    "left_jacobian",
 ]
 
 
@@ -111,3 +112,17 @@ def skew(v: ArrayLike) -> NDArray[np.float64]:
     """Cross-product matrix ``[v]x`` with ``skew(v) @ w == cross(v, w)``."""
     x, y, z = as_vector(v, 3, "v")
     return np.array([[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]])
+
+
+def left_jacobian(rotvec: ArrayLike) -> NDArray[np.float64]:
+    """SO(3) left Jacobian (3, 3) at ``rotvec``: a small change ``d`` of the rotation vector
+    turns the rotation by ``left_jacobian(rotvec) @ d`` about the fixed axes, that is
+    ``Exp(rotvec + d) ~ Exp(J d) Exp(rotvec)``. Maps a rotation vector's covariance to that of
+    small rotations about the reference frame's axes (``J C J^T``); the identity at zero.
+    scipy's ``Rotation`` has no Jacobians."""
+    phi = as_vector(rotvec, 3, "rotvec")
+    th = float(np.linalg.norm(phi))
+    K = skew(phi)
+    if th < 1e-6:  # series: I + K/2 + K^2/6
+        return np.eye(3) + 0.5 * K + K @ K / 6.0
+    return np.eye(3) + (1.0 - np.cos(th)) / th**2 * K + (th - np.sin(th)) / th**3 * (K @ K)

@@ -17,6 +17,7 @@ from laserkit.errors import EstimationError, InputError
 from laserkit.geometry import Plane, Pose
 from laserkit.markers._batch import STEPS, BatchModel
 from laserkit.markers.model import predict_pixels_jacobian, spot_points
+from laserkit.markers.objective_model import small_rotation_std_rad
 from laserkit.markers.rig import BeamRig
 from laserkit.markers.subject import _calibration_sigma_px, axis_distance_mm
 from laserkit.markers.wall import params_from_plane, plane_from_params
@@ -218,5 +219,5 @@ def objective_crb(
                               "them cannot be observed")
     cov = _bounded_inverse(J.T @ J)
     sd = np.sqrt(np.diag(cov))
-    # Rotation-vector components ~ small rotations about camera 1's axes near the pose.
-    return ObjectiveBound(cov, sd[6:9], sd[3:6], cam2 is not None, len(i1) + len(i2), n_c2)
+    return ObjectiveBound(cov, sd[6:9], small_rotation_std_rad(cov, x[3:6]), cam2 is not None, len(i1) + len(i2),
+                          n_c2)

@@ -21,7 +21,7 @@ from scipy.spatial.transform import Rotation
 
 from laserkit.camera import CameraModel
 from laserkit.errors import EstimationError, InputError
-from laserkit.geometry import Plane, Pose
+from laserkit.geometry import Plane, Pose, left_jacobian
 from laserkit.laser.spots import Spot
 from laserkit.markers._batch import BatchModel
 from laserkit.markers.rig import BeamRig
@@ -30,9 +30,23 @@ from laserkit.markers.wall import (
     params_from_plane,
 )
 
-__all__ = ["ObjectiveView", "Observations", "joint_residuals", "pose_from_params", "params_from_pose"]
+__all__ = [
+    "small_rotation_std_rad","ObjectiveView", "Observations", "joint_residuals", "pose_from_params", "params_from_pose"]
 
 _STEPS = np.array([1e-7, 1e-7, 1e-4, 1e-7, 1e-7, 1e-7, 1e-4, 1e-4, 1e-4])
+
+def small_rotation_std_rad(cov: NDArray, rotvec: NDArray) -> NDArray[np.float64]:
+    """Standard deviations (3,) of small rotations about the reference axes, from the
+    covariance (9, 9) of the joint parameters whose entries 3:6 are the rotation vector
+    ``rotvec``: the rotation vector's own components differ from them by the SO(3) left
+    Jacobian (20 % at 60 deg for the axes across the rotation). An unobservable component
+    (infinite variance) stays infinite."""
+    c = np.asarray(cov, float)[3:6, 3:6]
+    if not np.all(np.isfinite(c)):
+        return np.sqrt(np.maximum(np.diag(c), 0.0))
+    Jl = left_jacobian(rotvec)
+    return np.sqrt(np.maximum(np.diag(Jl @ c @ Jl.T), 0.0))
+
 
 def pose_from_params(x: NDArray) -> Pose:
     """``cam1_from_cam2`` from the parameter vector."""
@@ -221,8 +235,8 @@ class ObjectiveView:
         return np.sqrt(np.maximum(np.diag(self.covariance)[6:9], 0.0))
 
     def rotation_std_rad(self) -> NDArray[np.float64]:
-        """Standard deviations of the rotation vector's components (small-angle: about camera 1's axes)."""
-        return np.sqrt(np.maximum(np.diag(self.covariance)[3:6], 0.0))
+        """Standard deviations (3,) of small rotations of camera 2 about camera 1's axes."""
+        return small_rotation_std_rad(self.covariance, self.params[3:6])
 
     def to_dict(self) -> dict[str, Any]:
         rx, ry, rz = Rotation.from_matrix(self.cam1_from_cam2.R).as_euler("xyz")
