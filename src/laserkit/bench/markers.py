@@ -57,10 +57,15 @@ POWER_MW = 0.05
 PAPER_GATE_PX = 150.0
 # Calibration draws evaluated on every rendered image (the images depend only on the beams
 # as installed, so each draw costs an estimate, not a render).
-CAL_DRAWS = 4
+CAL_DRAWS = 10
 
 POSITIONS = [(-300, -35, 300), (-300, -35, 600), (-200, -35, 300), (-200, -35, 600), (200, -35, 300),
              (200, -35, 600), (300, -35, 600)]
+
+
+def _finite(v: Any) -> list[float | None]:
+    """JSON-ready values; an unobservable component (infinite standard deviation) is None."""
+    return [float(x) if np.isfinite(x) else None for x in np.asarray(v, float)]
 
 
 def _rigs(seed: int) -> dict[str, Any]:
@@ -136,8 +141,8 @@ def _objective_point(rigs: dict, plane: Plane, truth: Pose, seed: int) -> dict[s
                              ("crb_fused_noise", cam2, rigs["true1"], rigs["true2"])):
         try:
             b = objective_crb(cam1, r1, r2, plane, truth, sig, c2)
-            row[name] = {"position_mm": b.position_std_mm.tolist(), "rotation_deg": np.degrees(b.rotation_std_rad)
-                         .tolist()}
+            row[name] = {"position_mm": _finite(b.position_std_mm),
+                         "rotation_deg": _finite(np.degrees(b.rotation_std_rad))}
         except EstimationError as exc:
             row[name] = {"error": str(exc)}
     row["sigma_px"] = sig
@@ -350,6 +355,12 @@ def plot(result: dict[str, Any], out_dir: str) -> list[str]:
         for m, style in (("paper", "s"), ("ml", "o"), ("fused", "^")):
             xs, ys = est_values(pts, m, lambda e, x, c=comp: abs(e["rotation_error_deg"][c]))
             ax.semilogy(xs, np.maximum(ys, 1e-5), style, alpha=0.7, label=m)
+        for ck, ls, lab in (("crb", "k:", "bound, camera 1 alone (1 sigma)"), ("crb_fused", "k-", "bound, fused")):
+            bx = [p["x"] for p in pts if "error" not in p[ck] and p[ck]["rotation_deg"][comp] is not None]
+            by = [p[ck]["rotation_deg"][comp] for p in pts if "error" not in p[ck]
+                  and p[ck]["rotation_deg"][comp] is not None]
+            if bx:
+                ax.semilogy(bx, by, ls, label=lab)
         ax.axhline(PUBLISHED[exp + "_deg"], color="r", ls="--", label="published max")
         ax.set_title(exp.replace("objective_", "camera 2 "))
         ax.set_xlabel("angle (deg)")
