@@ -210,3 +210,24 @@ def test_saturation_and_bayer():
     assert img[60, 80, 0] == 255  # clipped
     assert img[60, 80, 0] > img[60, 80, 1]  # still red after demosaicing
     assert abs(int(img[5, 5, 0]) - int(img[5, 5, 2])) < 12  # grey wall stays grey
+
+
+def test_skipping_blocks_a_beam_cannot_reach_changes_nothing(monkeypatch):
+    # Beams in many directions, one grazing a floor on its way to the wall, one hitting a box
+    # edge, one missing everything: the block pre-test must be conservative.
+    cam = webcam_camera()
+    floor = PlanePatch(Pose.from_rt(np.array([[1.0, 0, 0], [0, 0, 1.0], [0, -1.0, 0]]), [0, 120.0, 0], "world",
+                                    "floor"), None, Constant(np.full(3, 0.5)), "floor")
+    box = Box(Pose.from_rt(np.eye(3), [150.0, 40.0, 900.0], "world", "box"), [120.0, 80.0, 60.0],
+              Constant(np.full(3, 0.7)), "box")
+    beams = (Beam([0, 0, 0], [0.05, 0.02, 1], "red", 2.0, 0.8, 0.5, name="a"),
+             Beam([-50, 118.5, 0], [0, 0, 1], "green", 2.0, 0.8, 0.5, name="grazing"),
+             Beam([90, 0, 0], [0.06, 0.04, 1], "red", 2.0, 0.8, 0.5, name="box"),
+             Beam([0, 0, 0], [0, 0, -1], "red", 2.0, 0.8, 0.5, name="backwards"),
+             Beam([-300, -200, 0], [0.1, 0.15, 1], "green", 2.0, 0.8, 0.5, name="edge"))
+    sc = Scene(one_camera(cam), (wall(1500.0), floor, box), beams, Lighting(ambient_mw_mm2=0.004), Sensor(), seed=3)
+    fast = render(sc).signal
+    monkeypatch.setattr(Beam, "may_reach_box", lambda self, lo, hi, reach_mm: True)
+    full = render(sc).signal
+    assert fast.max() > 0
+    np.testing.assert_array_equal(fast, full)

@@ -32,6 +32,12 @@ class Laser:
         """Which points lie within ``reach_mm`` (N,) of the lit region (for supersampling)."""
         raise NotImplementedError
 
+    def may_reach_box(self, lo: NDArray, hi: NDArray, reach_mm: float) -> bool:
+        """Whether any point of the box ``[lo, hi]`` (3,) mm could be :meth:`near` this laser
+        with a reach up to ``reach_mm``: a conservative test that lets the renderer skip blocks
+        of pixels the laser cannot light. The default never skips."""
+        return True
+
 
 @dataclass(frozen=True)
 class Beam(Laser):
@@ -118,10 +124,16 @@ class Beam(Laser):
         # M maps an image offset (px) to the change of the beam-perpendicular offset (mm).
         Mu = dP_du - (dP_du @ b)[:, None] * b[None, :]
         Mv = dP_dv - (dP_dv @ b)[:, None] * b[None, :]
-        a11 = np.einsum("ij,ij->i", Mu, Mu)
-        a12 = np.einsum("ij,ij->i", Mu, Mv)
-        a22 = np.einsum("ij,ij->i", Mv, Mv)
-        det_a = np.maximum(a11 * a22 - a12 * a12, 1e-30)
+        # The 2x2 algebra in float64: for a beam grazing a surface M is nearly singular and
+        # float32 products of its inverse overflow.
+        a11 = np.einsum("ij,ij->i", Mu, Mu).astype(np.float64)
+        a12 = np.einsum("ij,ij->i", Mu, Mv).astype(np.float64)
+        a22 = np.einsum("ij,ij->i", Mv, Mv).astype(np.float64)
+        det_a = a11 * a22 - a12 * a12
+        # A surface that contains the beam's direction (grazing: M singular) has an unbounded
+        # footprint and no incidence (cos_inc = 0): no light, as the unfiltered formula says.
+        ok = det_a > 1e-12 * np.maximum(a11 * a22, 1e-300)
+        det_a = np.where(ok, det_a, 1.0)
         # Spot centre offset delta* = -(M^T M)^-1 M^T r0 (px).
         g1 = np.einsum("ij,ij->i", Mu, r_vec)
         g2 = np.einsum("ij,ij->i", Mv, r_vec)
@@ -135,12 +147,34 @@ class Beam(Laser):
         det_t = t11 * t22 - s12 * s12
         quad = (t22 * d1 * d1 - 2 * s12 * d1 * d2 + t11 * d2 * d2) / det_t
         gain = np.sqrt(np.maximum(det_s, 0.0) / det_t)
-        return np.where(z > 0, peak * gain * np.exp(-0.5 * quad) * cos_inc, 0.0)
+        return np.where((z > 0) & ok, peak * gain * np.exp(-0.5 * quad) * cos_inc, 0.0)
 
     def near(self, points: NDArray, reach_mm: NDArray) -> NDArray:
         z, r2 = self._axial(points)
         w = self.radius_at(z)
         return (z > 0) & (np.sqrt(r2) < 3.0 * w + reach_mm)
+
+    def may_reach_box(self, lo: NDArray, hi: NDArray, reach_mm: float) -> bool:
+        """Slab test of the beam's ray against the box grown by the largest distance at which
+        :meth:`near` can still say yes (3 beam radii at the box's far corner plus the reach):
+        a point near the beam lies in that grown box only if the ray passes through it."""
+        lo, hi = np.asarray(lo, float), np.asarray(hi, float)
+        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        z_far = max(float(np.max((corners - self.origin_mm) @ self.direction)), 0.0)
+        pad = 3.0 * float(self.radius_at(np.array(z_far))) + float(reach_mm)
+        a, b = lo - pad, hi + pad
+        t0, t1 = 0.0, np.inf
+        for k in range(3):
+            o, d = float(self.origin_mm[k]), float(self.direction[k])
+            if abs(d) < 1e-12:
+                if o < a[k] or o > b[k]:
+                    return False
+                continue
+            ta, tb = (a[k] - o) / d, (b[k] - o) / d
+            t0, t1 = max(t0, min(ta, tb)), min(t1, max(ta, tb))
+            if t0 > t1:
+                return False
+        return True
 
 
 @dataclass(frozen=True)

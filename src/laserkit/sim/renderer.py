@@ -246,7 +246,12 @@ def shade(
         px_angle = 1.0 / min(view.model.fx, view.model.fy)
         reach = (t[hit] * px_angle * (4.0 * sigma_px + 2.0) / np.maximum(np.abs(cos_view), 0.1)).astype(np.float32)
         lsig = np.zeros((hit.size, C), np.float32)
+        # The block's bounding box: a beam whose ray passes far from it lights none of it
+        # (most blocks of a frame with a few spots), so its per-pixel test is skipped.
+        lo, hi, reach_max = P.min(axis=0), P.max(axis=0), float(reach.max())
         for laser in scene.lasers:
+            if not laser.may_reach_box(lo, hi, reach_max):
+                continue
             k = np.flatnonzero(laser.near(P, reach))
             if k.size == 0:
                 continue
