@@ -30,9 +30,11 @@ def cpu_median(fn: Callable[[], object], repeats: int, inner: int = 1, warmup: i
 
 @contextmanager
 def one_core() -> Iterator[None]:
-    """Pin the process to one CPU and OpenCV to one thread (numpy's BLAS threads then share
-    that one core too), restoring both afterwards."""
+    """Pin the process to one CPU, OpenCV to one thread and numpy's BLAS to one thread,
+    restoring all three afterwards. (BLAS threads left running on the one pinned core spin
+    against each other: a 5 Mpx render measured 2.5x slower.)"""
     import cv2
+    from threadpoolctl import threadpool_limits
 
     threads = cv2.getNumThreads()
     affinity = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
@@ -40,7 +42,8 @@ def one_core() -> Iterator[None]:
     if affinity:
         os.sched_setaffinity(0, {min(affinity)})
     try:
-        yield
+        with threadpool_limits(limits=1):
+            yield
     finally:
         cv2.setNumThreads(threads)
         if affinity:
