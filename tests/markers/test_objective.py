@@ -107,3 +107,23 @@ def test_rotation_std_is_of_small_rotations_about_camera_1_axes(rng):
     np.testing.assert_allclose(got, err.std(axis=0), rtol=0.03)
     naive = np.sqrt(np.diag(cov)[3:6])
     assert np.max(np.abs(naive / err.std(axis=0) - 1.0)) > 0.1  # the rotation vector's own std is off
+
+
+def test_camera_2_spot_on_an_own_beams_image_is_decided_by_the_joint_model(rng):
+    # Camera 2's beam t2 is aimed so that its spot lies on the image line of camera 1's own
+    # beam s1 (at 1.8 times its offset): from the own spots alone either could be s1's.
+    beams = [b if b.name != "t2" else Beam("t2", "red", b.origin_mm, [90.0, -55.0, 400.0]) for b in RIG2.beams]
+    rig2 = BeamRig(tuple(beams), "cam2")
+    wall = Plane([0.0, 0.0, 1.0], 1900.0)
+    truth = pose([0.0, -35.0, 1500.0], [0, 0, 0])
+    s1, s2 = synthetic_spots(CAM, RIG1, wall, 0.01, rng, rig2, truth, CAM)
+    with pytest.raises(EstimationError, match="ambiguous spot-to-beam"):
+        from laserkit.markers.subject import estimate_subject
+
+        estimate_subject(CAM, RIG1, s1)
+    for cam2, spots2 in ((None, None), (CAM, s2)):
+        est = estimate_objective(CAM, RIG1, rig2, s1, cam2=cam2, spots2=spots2)
+        own = {a.beam: (a.u, a.v) for a in est.spots if a.camera == "cam1" and a.beam in RIG1.names}
+        want = CAM.project(np.array([[50.0, -50.0, 1900.0]]))[0]
+        assert np.hypot(*(np.array(own["s1"]) - want)) < 0.1  # the real s1 spot, not t2's
+        assert np.all(np.abs(est.position_mm - truth.t_mm) < 5 * est.position_std_mm() + 1.0)

@@ -57,7 +57,7 @@ POWER_MW = 0.05
 PAPER_GATE_PX = 150.0
 # Calibration draws evaluated on every rendered image (the images depend only on the beams
 # as installed, so each draw costs an estimate, not a render).
-CAL_DRAWS = 10
+CAL_DRAWS = 40
 
 POSITIONS = [(-300, -35, 300), (-300, -35, 600), (-200, -35, 300), (-200, -35, 600), (200, -35, 300),
              (200, -35, 600), (300, -35, 600)]

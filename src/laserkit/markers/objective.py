@@ -59,7 +59,7 @@ from laserkit.markers.objective_model import (
 )
 from laserkit.markers.objective_paper import _paper_view, solve_objective_paper
 from laserkit.markers.rig import BeamRig
-from laserkit.markers.subject import AssignedSpot, SubjectView, estimate_subject
+from laserkit.markers.subject import AssignedSpot, SubjectView, _tie, estimate_subject, subject_alternatives
 from laserkit.markers.wall import (
     normal_from_angles,
     plane_from_params,
@@ -372,7 +372,39 @@ def estimate_objective(
     if (cam2 is None) != (spots2 is None):
         raise InputError("fusion needs both camera 2's model and its image")
     _check_rig2(rig2)
-    sv = estimate_subject(cam1, rig1, spots1, method="ml", gate_px=gate_px, sigma_floor_px=sigma_floor_px)
+    # Camera 1's own spots first. When one of camera 2's spots lies on an own beam's image the
+    # subject view alone cannot tell which is which; each reading is then carried through
+    # the joint model, which explains all spots and decides.
+    views = subject_alternatives(cam1, rig1, spots1, gate_px=gate_px, sigma_floor_px=sigma_floor_px)
+    if len(views) > 1 and method == "paper":
+        estimate_subject(cam1, rig1, spots1, gate_px=gate_px, sigma_floor_px=sigma_floor_px)  # raises: ambiguous
+    results: list[tuple[ObjectiveView, SubjectView]] = []
+    errors: list[str] = []
+    for sv in views:
+        try:
+            results.append((_objective_from_subject(cam1, rig1, rig2, spots1, sv, method, cam2, spots2, gate_px,
+                                                    sigma_floor_px, min_beams, starts_per_hypothesis), sv))
+        except EstimationError as exc:
+            if len(views) == 1:
+                raise
+            errors.append(str(exc))
+    if not results:
+        raise EstimationError(f"no reading of camera 1's own spots gives camera 2's pose: {errors[0]}")
+    results.sort(key=lambda r: r[0].chi2)
+    if len(results) > 1 and _tie(results[0][0].chi2, results[1][0].chi2):
+        a, b = results[0], results[1]
+        raise EstimationError(
+            "ambiguous spot-to-beam correspondence of camera 1's own spots: two readings explain all spots about "
+            f"equally well (chi2 {a[0].chi2:.1f} and {b[0].chi2:.1f}; camera 2 at "
+            f"{np.round(a[0].position_mm, 1).tolist()} or {np.round(b[0].position_mm, 1).tolist()} mm)")
+    return results[0][0]
+
+
+def _objective_from_subject(cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, spots1: Sequence[Spot],
+                            sv: SubjectView, method: str, cam2: CameraModel | None, spots2: Sequence[Spot] | None,
+                            gate_px: float, sigma_floor_px: float, min_beams: int | None,
+                            starts_per_hypothesis: int) -> ObjectiveView:
+    """The objective view given camera 1's reading of its own spots."""
     used = {(s.u, s.v) for s in sv.spots}
     free = [k for k, s in enumerate(spots1) if (s.u, s.v) not in used]
     need = min_beams if min_beams is not None else min(len(rig2), 4)

@@ -36,7 +36,7 @@ from laserkit.markers.rig import BeamRig
 from laserkit.markers.wall import axis_distance_mm, params_from_plane, plane_from_params
 
 __all__ = ["AssignedSpot", "SubjectView", "solve_subject_ml", "solve_subject_paper", "estimate_subject",
-           "assign_spots_to_own_beams", "METHODS"]
+           "subject_alternatives", "assign_spots_to_own_beams", "METHODS"]
 
 METHODS = ("ml", "paper")
 
@@ -287,6 +287,71 @@ def assign_spots_to_own_beams(
     return out
 
 
+def _tie(chi2_best: float, chi2_other: float) -> bool:
+    """Two solutions fit about equally well (the same rule for every correspondence choice)."""
+    return bool(np.isfinite(chi2_other) and chi2_other <= max(3.0 * chi2_best, chi2_best + 16.0))
+
+
+def subject_alternatives(
+    camera: CameraModel,
+    rig: BeamRig,
+    spots: Sequence[Spot],
+    *,
+    gate_px: float = 4.0,
+    sigma_floor_px: float = 0.02,
+    camera_name: str = "cam1",
+) -> list[SubjectView]:
+    """Every spot-to-beam correspondence that fits about as well as the best (best first),
+    each as an ``ml`` subject view; one element unless the correspondence is ambiguous.
+
+    An ambiguity here (another rig's spot on one of the beams' images) can still be decided
+    by a larger model that explains the other spots too (the objective view does).
+
+    Raises
+    ------
+    EstimationError
+        Fewer than 3 spots on the beams, or no assignment gives a valid plane.
+    """
+    cands = assign_spots_to_own_beams(camera, rig, spots, gate_px=gate_px)
+    if not cands:
+        n_col = {c: sum(1 for s in spots if s.color == c) for c in set(rig.colors)}
+        raise EstimationError(f"too few spots on the camera's own beams: need 3, found spots {n_col} but fewer "
+                              "than 3 lie on the beams' images")
+    best_n = len(cands[0])
+    scored = []
+    for a in cands:
+        if len(a) < best_n:
+            break
+        sub = rig.subset(list(a))
+        uv = np.array([[spots[k].u, spots[k].v] for k in a.values()])
+        sig = np.sqrt(np.array([spots[k].sigma_px for k in a.values()]) ** 2 + sigma_floor_px**2)
+        try:
+            p, cov, resid, chi2 = solve_subject_ml(camera, sub, uv, sig)
+            cal = _calibration_sigma_px(camera, sub, p)
+            if np.any(cal > 0):
+                # The beams' calibration uncertainty spreads the predicted spots: add it to the
+                # noise at the ranges of this solution, and solve again.
+                sig = np.sqrt(sig**2 + cal**2)
+                p, cov, resid, chi2 = solve_subject_ml(camera, sub, uv, sig, p)
+        except EstimationError as exc:
+            scored.append((np.inf, a, None, str(exc)))
+            continue
+        scored.append((chi2, a, (sub, uv, sig, p, cov, resid), ""))
+    scored.sort(key=lambda s: s[0])
+    if not np.isfinite(scored[0][0]):
+        raise EstimationError(f"no assignment of spots to beams gives a valid plane: {scored[0][3]}")
+    out = []
+    for chi2, a, sol, _ in scored:
+        if out and not _tie(scored[0][0], chi2):
+            break
+        sub, uv, sig, p, cov, resid = sol
+        assigned = tuple(AssignedSpot(name, spots[k].color, spots[k].u, spots[k].v, float(sig[i]), camera_name)
+                         for i, (name, k) in enumerate(a.items()))
+        out.append(SubjectView(plane_from_params(p, camera_name), p, cov, assigned, "ml", float(chi2),
+                               2 * len(sub) - 3, resid))
+    return out
+
+
 def estimate_subject(
     camera: CameraModel,
     rig: BeamRig,
@@ -319,49 +384,23 @@ def estimate_subject(
     """
     if method not in METHODS:
         raise InputError(f"unknown method {method!r}; choose from {METHODS}")
-    cands = assign_spots_to_own_beams(camera, rig, spots, gate_px=gate_px)
-    if not cands:
-        n_col = {c: sum(1 for s in spots if s.color == c) for c in set(rig.colors)}
-        raise EstimationError(f"too few spots on the camera's own beams: need 3, found spots {n_col} but fewer "
-                              "than 3 lie on the beams' images")
-    best_n = len(cands[0])
-    scored = []
-    for a in cands:
-        if len(a) < best_n:
-            break
-        sub = rig.subset(list(a))
-        uv = np.array([[spots[k].u, spots[k].v] for k in a.values()])
-        sig = np.sqrt(np.array([spots[k].sigma_px for k in a.values()]) ** 2 + sigma_floor_px**2)
-        try:
-            p, cov, resid, chi2 = solve_subject_ml(camera, sub, uv, sig)
-            cal = _calibration_sigma_px(camera, sub, p)
-            if np.any(cal > 0):
-                # The beams' calibration uncertainty spreads the predicted spots: add it to the
-                # noise at the ranges of this solution, and solve again.
-                sig = np.sqrt(sig**2 + cal**2)
-                p, cov, resid, chi2 = solve_subject_ml(camera, sub, uv, sig, p)
-        except EstimationError as exc:
-            scored.append((np.inf, a, None, str(exc)))
-            continue
-        scored.append((chi2, a, (sub, uv, sig, p, cov, resid), ""))
-    scored.sort(key=lambda s: s[0])
-    if not np.isfinite(scored[0][0]):
-        raise EstimationError(f"no assignment of spots to beams gives a valid plane: {scored[0][3]}")
-    best = scored[0]
-    if len(scored) > 1 and np.isfinite(scored[1][0]) and scored[1][0] <= max(3.0 * best[0], best[0] + 16.0):
+    alts = subject_alternatives(camera, rig, spots, gate_px=gate_px, sigma_floor_px=sigma_floor_px,
+                                camera_name=camera_name)
+    best = alts[0]
+    if len(alts) > 1:
+        names = [{a.beam: next(k for k, s in enumerate(spots) if (s.u, s.v) == (a.u, a.v)) for a in v.spots}
+                 for v in alts[:2]]
         raise EstimationError(
-            f"ambiguous spot-to-beam correspondence: {best[1]} (chi2 {best[0]:.1f}) and {scored[1][1]} "
-            f"(chi2 {scored[1][0]:.1f}) fit about equally well")
-    sub, uv, sig, p, cov, resid = best[2]
-    dof = 2 * len(sub) - 3
-    assigned = tuple(AssignedSpot(name, spots[k].color, spots[k].u, spots[k].v, float(sig[i]), camera_name)
-                     for i, (name, k) in enumerate(best[1].items()))
+            f"ambiguous spot-to-beam correspondence: {names[0]} (chi2 {alts[0].chi2:.1f}) and {names[1]} "
+            f"(chi2 {alts[1].chi2:.1f}) fit about equally well")
     if method == "paper":
+        sub = rig.subset([a.beam for a in best.spots])
+        uv = np.array([[a.u, a.v] for a in best.spots])
+        sig = np.array([a.sigma_px for a in best.spots])
         p = solve_subject_paper(camera, sub, uv)
         cov = _paper_covariance(camera, sub, uv, sig)
         pred, _ = predict_pixels_jacobian(camera, sub.origins, sub.directions, p)
         resid = uv - pred
         chi2 = float(np.sum((resid / sig[:, None]) ** 2))
-    else:
-        chi2 = best[0]
-    return SubjectView(plane_from_params(p, camera_name), p, cov, assigned, method, float(chi2), dof, resid)
+        return SubjectView(plane_from_params(p, camera_name), p, cov, best.spots, method, chi2, best.dof, resid)
+    return best
