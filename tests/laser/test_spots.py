@@ -302,3 +302,20 @@ def test_green_dot_overlapping_a_brighter_red_dot_is_kept():
         g = best_green(detect_spots(img, ("green",), method=method))
         assert g is not None, method
         assert np.hypot(g.u - 150.2, g.v - 110.4) < 1.5, (method, g)
+
+
+@pytest.mark.parametrize("amp", [150.0, 600.0])  # unsaturated, and both clipped
+def test_excess_centres_of_a_red_and_a_green_spot_3_px_apart(amp):
+    # The colour excess sees the other laser as a hole beside the spot; measured on the contrast
+    # map instead, each centre is as good as alone.
+    rng = np.random.default_rng(5)
+    green = spot_image(150.3, 110.6, amp, sigma_px=1.2, noise=False).astype(np.float32)
+    red = spot_image(152.9, 112.1, amp, sigma_px=1.2, color="red", noise=False).astype(np.float32)
+    sig = green + red - 60.0
+    sig = sig + np.sqrt(sig / np.float32(GAIN) + 0.04) * rng.standard_normal(sig.shape, np.float32)
+    img = np.clip(np.rint(sig), 0, 255).astype(np.uint8)
+    res = detect_spots(img, ("green", "red"), method="excess")
+    (g,), (r,) = res.of_color("green"), res.of_color("red")
+    tol = 0.05 if amp < 200 else 0.12
+    assert np.hypot(g.u - 150.3, g.v - 110.6) < tol
+    assert np.hypot(r.u - 152.9, r.v - 112.1) < tol

@@ -567,6 +567,38 @@ def _noise_sparse(cmap: NDArray | _LazyContrast, samples: int = 6_000, floor: fl
     return max(1.4826 * mad / np.sqrt(2.0), floor)
 
 
+def _recentre_beside_other_colour(img: NDArray, color: str, u: float, v: float, sig: float, radius: float,
+                                  noise_excess: float, window_radius_px: float | None) -> tuple[float, float, float]:
+    """The centre of a spot measured on the colour-contrast map when light of the other laser
+    colour lies beside it. The colour excess sees the other laser as a deep hole (for green,
+    ``G - (R+B)/2`` of a red dot is about -0.46 of its red), which pulls the centroid away: 0.3 px
+    for a red and a green spot 3 px apart. The contrast map cancels the other laser (and white
+    light), so the spot is measured as if alone. Elsewhere the excess's centre is kept."""
+    H, W = img.shape[:2]
+    r = int(np.ceil(3.0 * radius)) + 6
+    a0, a1, b0, b1 = max(int(v) - r, 0), min(int(v) + r + 1, H), max(int(u) - r, 0), min(int(u) + r + 1, W)
+    win = img[a0:a1, b0:b1].astype(np.float32)
+    tot = win.sum(axis=2)
+    near = False
+    for o in COLOURS:
+        if o == color:
+            continue
+        oe = win[:, :, _CH[o]] - 0.5 * (tot - win[:, :, _CH[o]])
+        near = near or float(oe.max() - np.median(oe)) > 8.0 * noise_excess
+    if not near:
+        return u, v, sig
+    e_w = np.where(np.arange(3) == _CH[color], 1.0, -0.5)
+    scale = float(np.linalg.norm(contrast_weights(color)) / np.linalg.norm(e_w))
+    try:
+        uc, vc, sc, *_ = refine_centre(_LazyContrast(img, color), u, v, noise_excess * scale,
+                                       window_radius_px=window_radius_px)
+    except EstimationError:
+        return u, v, sig
+    if (uc - u) ** 2 + (vc - v) ** 2 > max(radius, 1.5) ** 2:  # not the same spot: keep the first
+        return u, v, sig
+    return uc, vc, sc
+
+
 def _shot_factor(weights: NDArray, color: str) -> float:
     """Photon-noise variance of a map ``weights . RGB`` per DN of laser signal in the map, times
     the electrons per DN: ``sum_k w_k^2 d_k / (w . d)`` for the laser's response ``d``."""
@@ -1153,6 +1185,8 @@ def detect_spots(
         except EstimationError as exc:
             rejected.append(Rejection(float(u0), float(v0), c, str(exc)))
             continue
+        if method == "excess":
+            u, v, sig = _recentre_beside_other_colour(img, c, u, v, sig, radius, local_noise, p.window_radius_px)
         if any(cc == c and (u - uu) ** 2 + (v - vv) ** 2 < max(radius, 1.5) ** 2 for cc, uu, vv in seen):
             continue  # the same spot found twice (template maxima, split components)
         seen.append((c, u, v))
