@@ -10,9 +10,9 @@ import pytest
 
 from laserkit.apps.track_sim import LIGHTING, TrackWorld, _lamp
 from laserkit.errors import InputError
+from laserkit.laser.dot_search import _matched_filter
 from laserkit.laser.spots import (
     LASER_RGB,
-    _matched_filter,
     colour_contrast,
     contrast_weights,
     detect_spots,
