@@ -35,18 +35,24 @@ def colour_excess(image: NDArray, color: str) -> NDArray[np.float32]:
     return f[:, :, c] - 0.5 * (f[:, :, o[0]] + f[:, :, o[1]])
 
 
+def excess_weights(color: str) -> NDArray[np.float64]:
+    """Channel weights (R, G, B) of the colour-excess map: 1 for the laser's channel, -1/2 for
+    the other two."""
+    if color not in _CH:
+        raise InputError(f"unknown laser colour {color!r}; expected one of {COLOURS}")
+    return np.where(np.arange(3) == _CH[color], 1.0, -0.5)
+
+
 class _LazyExcess:
     """The colour-excess map computed only where it is sliced (windows around candidates)."""
 
     def __init__(self, img: NDArray, color: str) -> None:
         self.img = img
-        self.c = _CH[color]
-        self.o = [k for k in range(3) if k != self.c]
+        self.color = color
         self.shape = img.shape[:2]
 
     def __getitem__(self, key: tuple[slice, slice]) -> NDArray[np.float32]:
-        f = self.img[key].astype(np.float32)
-        return f[:, :, self.c] - 0.5 * (f[:, :, self.o[0]] + f[:, :, self.o[1]])
+        return colour_excess(self.img[key], self.color)
 
 
 def _max_dn(img: NDArray) -> float:

@@ -8,7 +8,15 @@ import numpy as np
 from numpy.typing import NDArray
 
 from laserkit.errors import EstimationError
-from laserkit.laser.colour import _CH, COLOURS, _LazyContrast, _LazyExcess, contrast_weights
+from laserkit.laser.colour import (
+    _CH,
+    COLOURS,
+    _LazyContrast,
+    _LazyExcess,
+    colour_excess,
+    contrast_weights,
+    excess_weights,
+)
 
 
 def _moments(w: NDArray, uu: NDArray, vv: NDArray) -> tuple[float, float, float, float, float, float]:
@@ -166,18 +174,15 @@ def _recentre_beside_other_colour(img: NDArray, color: str, u: float, v: float, 
     H, W = img.shape[:2]
     r = int(np.ceil(3.0 * radius)) + 6
     a0, a1, b0, b1 = max(int(v) - r, 0), min(int(v) + r + 1, H), max(int(u) - r, 0), min(int(u) + r + 1, W)
-    win = img[a0:a1, b0:b1].astype(np.float32)
-    tot = win.sum(axis=2)
+    win = img[a0:a1, b0:b1]
     near = False
     for o in COLOURS:
-        if o == color:
-            continue
-        oe = win[:, :, _CH[o]] - 0.5 * (tot - win[:, :, _CH[o]])
-        near = near or float(oe.max() - np.median(oe)) > 8.0 * noise_excess
+        if o != color:
+            oe = colour_excess(win, o)
+            near = near or float(oe.max() - np.median(oe)) > 8.0 * noise_excess
     if not near:
         return u, v, sig
-    e_w = np.where(np.arange(3) == _CH[color], 1.0, -0.5)
-    scale = float(np.linalg.norm(contrast_weights(color)) / np.linalg.norm(e_w))
+    scale = float(np.linalg.norm(contrast_weights(color)) / np.linalg.norm(excess_weights(color)))
     try:
         uc, vc, sc, *_ = refine_centre(_LazyContrast(img, color), u, v, noise_excess * scale,
                                        window_radius_px=window_radius_px)

@@ -8,25 +8,18 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from laserkit.laser.colour import _CH, LASER_RGB, _LazyContrast, _LazyExcess
+from laserkit.laser.colour import _CH, LASER_RGB, _LazyContrast, colour_excess
 
 
 def _noise_sigma(excess: NDArray) -> float:
     """Robust noise standard deviation of a (mostly background) map, from a strided subset."""
     H, W = excess.shape[:2]
     step = max(1, int(np.sqrt(H * W / 40_000)))
-    sub = np.asarray(excess[0:H:step, 0:W:step], np.float32) if step == 1 else _strided(excess, step)
+    sub = np.asarray(excess[0:H:step, 0:W:step], np.float32)
     # Differences of neighbours remove smooth background; MAD / 0.6745 / sqrt(2).
     d = (sub[:, 1:] - sub[:, :-1]).ravel()
     mad = float(np.median(np.abs(d - np.median(d))))
     return max(mad / 0.6745 / np.sqrt(2.0), 0.3)
-
-
-def _strided(excess: NDArray | _LazyExcess, step: int) -> NDArray[np.float32]:
-    if isinstance(excess, _LazyExcess):
-        f = excess.img[::step, ::step].astype(np.float32)
-        return f[:, :, excess.c] - 0.5 * (f[:, :, excess.o[0]] + f[:, :, excess.o[1]])
-    return np.asarray(excess[::step, ::step], np.float32)
 
 
 @dataclass(frozen=True)
@@ -49,9 +42,7 @@ def _noise_model(img: NDArray, color: str) -> _NoiseModel:
     H, W = img.shape[:2]
     step = max(1, int(np.sqrt(H * W / 30_000)))
     sub = img[::step, ::step].astype(np.float32)
-    c = _CH[color]
-    o = [k for k in range(3) if k != c]
-    e = sub[:, :, c] - 0.5 * (sub[:, :, o[0]] + sub[:, :, o[1]])
+    e = colour_excess(sub, color)
     bright = sub.mean(axis=2)
     d = (e[:, 1:] - e[:, :-1]).ravel() / np.sqrt(2.0)
     bm = 0.5 * (bright[:, 1:] + bright[:, :-1]).ravel()

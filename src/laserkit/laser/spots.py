@@ -47,6 +47,7 @@ from laserkit.laser.colour import (
     colour_contrast,
     colour_excess,
     contrast_weights,
+    excess_weights,
 )
 from laserkit.laser.dot_search import (
     _check_template,
@@ -372,7 +373,7 @@ def detect_spots(
     shot: dict[str, float] = {}
     if electrons_per_dn is not None:
         for c in colors:
-            wts = contrast_weights(c) if method != "excess" else np.where(np.arange(3) == _CH[c], 1.0, -0.5)
+            wts = contrast_weights(c) if method != "excess" else excess_weights(c)
             gain = (_electrons_per_dn(img, c, wts, noise[c]) if electrons_per_dn == "auto"
                     else float(electrons_per_dn))
             shot[c] = _shot_factor(wts, c) / gain
@@ -421,11 +422,9 @@ def detect_spots(
         ci, cj = min(max(int(round(v)), 0), H - 1), min(max(int(round(u)), 0), W - 1)
         core = img[max(ci - 1, 0):ci + 2, max(cj - 1, 0):cj + 2]
         if method == "excess" and any(bool((core[:, :, _CH[o]] >= maxdn).any()) for o in others):
-            pf = patch.astype(np.float32)
-            tot = pf.sum(axis=2)
-            own_ex = float((pf[:, :, _CH[c]] - 0.5 * (tot - pf[:, :, _CH[c]])).max())
+            own_ex = float(colour_excess(patch, c).max())
             for o in others:
-                oe = pf[:, :, _CH[o]] - 0.5 * (tot - pf[:, :, _CH[o]])
+                oe = colour_excess(patch, o)
                 if float(oe.max()) <= own_ex:
                     continue
                 w = np.clip(oe - 0.5 * float(oe.max()), 0.0, None)
