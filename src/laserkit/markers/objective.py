@@ -59,7 +59,14 @@ from laserkit.markers.objective_model import (
 )
 from laserkit.markers.objective_paper import _paper_view, solve_objective_paper
 from laserkit.markers.rig import BeamRig
-from laserkit.markers.subject import AssignedSpot, SubjectView, _tie, estimate_subject, subject_alternatives
+from laserkit.markers.subject import (
+    AssignedSpot,
+    SubjectView,
+    _tie,
+    ambiguity_error,
+    estimate_subject,
+    subject_alternatives,
+)
 from laserkit.markers.wall import (
     normal_from_angles,
     plane_from_params,
@@ -376,8 +383,8 @@ def estimate_objective(
     # subject view alone cannot tell which is which; each reading is then carried through
     # the joint model, which explains all spots and decides.
     views = subject_alternatives(cam1, rig1, spots1, gate_px=gate_px, sigma_floor_px=sigma_floor_px)
-    if len(views) > 1 and method == "paper":
-        estimate_subject(cam1, rig1, spots1, gate_px=gate_px, sigma_floor_px=sigma_floor_px)  # raises: ambiguous
+    if len(views) > 1 and method == "paper":  # the published method has no joint model to decide
+        raise ambiguity_error(views, spots1)
     results: list[tuple[ObjectiveView, SubjectView]] = []
     errors: list[str] = []
     for sv in views:

@@ -36,7 +36,7 @@ from laserkit.markers.rig import BeamRig
 from laserkit.markers.wall import axis_distance_mm, params_from_plane, plane_from_params
 
 __all__ = ["AssignedSpot", "SubjectView", "solve_subject_ml", "solve_subject_paper", "estimate_subject",
-           "subject_alternatives", "assign_spots_to_own_beams", "METHODS"]
+           "subject_alternatives", "ambiguity_error", "assign_spots_to_own_beams", "METHODS"]
 
 METHODS = ("ml", "paper")
 
@@ -352,6 +352,15 @@ def subject_alternatives(
     return out
 
 
+def ambiguity_error(alts: Sequence[SubjectView], spots: Sequence[Spot]) -> EstimationError:
+    """The error for two readings of :func:`subject_alternatives` that fit about equally well,
+    naming each reading's spot index per beam."""
+    names = [{a.beam: next(k for k, s in enumerate(spots) if (s.u, s.v) == (a.u, a.v)) for a in v.spots}
+             for v in alts[:2]]
+    return EstimationError(f"ambiguous spot-to-beam correspondence: {names[0]} (chi2 {alts[0].chi2:.1f}) and "
+                           f"{names[1]} (chi2 {alts[1].chi2:.1f}) fit about equally well")
+
+
 def estimate_subject(
     camera: CameraModel,
     rig: BeamRig,
@@ -388,11 +397,7 @@ def estimate_subject(
                                 camera_name=camera_name)
     best = alts[0]
     if len(alts) > 1:
-        names = [{a.beam: next(k for k, s in enumerate(spots) if (s.u, s.v) == (a.u, a.v)) for a in v.spots}
-                 for v in alts[:2]]
-        raise EstimationError(
-            f"ambiguous spot-to-beam correspondence: {names[0]} (chi2 {alts[0].chi2:.1f}) and {names[1]} "
-            f"(chi2 {alts[1].chi2:.1f}) fit about equally well")
+        raise ambiguity_error(alts, spots)
     if method == "paper":
         sub = rig.subset([a.beam for a in best.spots])
         uv = np.array([[a.u, a.v] for a in best.spots])
