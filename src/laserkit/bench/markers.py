@@ -63,11 +63,6 @@ POSITIONS = [(-300, -35, 300), (-300, -35, 600), (-200, -35, 300), (-200, -35, 6
              (200, -35, 600), (300, -35, 600)]
 
 
-def _finite(v: Any) -> list[float | None]:
-    """JSON-ready values; an unobservable component (infinite standard deviation) is None."""
-    return [float(x) if np.isfinite(x) else None for x in np.asarray(v, float)]
-
-
 def _rigs(seed: int) -> dict[str, Any]:
     rng = np.random.default_rng(seed)
     nominal1, nominal2 = subject_rig(), objective_rig()
@@ -141,8 +136,8 @@ def _objective_point(rigs: dict, plane: Plane, truth: Pose, seed: int) -> dict[s
                              ("crb_fused_noise", cam2, rigs["true1"], rigs["true2"])):
         try:
             b = objective_crb(cam1, r1, r2, plane, truth, sig, c2)
-            row[name] = {"position_mm": _finite(b.position_std_mm),
-                         "rotation_deg": _finite(np.degrees(b.rotation_std_rad))}
+            bd = b.to_dict()  # an unobservable component is None
+            row[name] = {"position_mm": bd["position_std_mm"], "rotation_deg": bd["rotation_std_deg"]}
         except EstimationError as exc:
             row[name] = {"error": str(exc)}
     row["sigma_px"] = sig
@@ -297,6 +292,12 @@ def plot(result: dict[str, Any], out_dir: str) -> list[str]:
     ex = result["experiments"]
     files = []
 
+    def save(fig: Any, name: str) -> None:
+        fig.tight_layout()
+        files.append(os.path.join(out_dir, name))
+        fig.savefig(files[-1], dpi=110)
+        plt.close(fig)
+
     def est_values(pts: list, method: str, fn: Callable[[dict, Any], float]) -> tuple[list, list]:
         xs, ys = [], []
         for p in pts:
@@ -320,11 +321,7 @@ def plot(result: dict[str, Any], out_dir: str) -> list[str]:
         ax.set_ylabel("|distance error| (mm)")
         ax.set_title("Subject view: distance error vs distance")
         ax.legend()
-        fig.tight_layout()
-        f = os.path.join(out_dir, "markers_subject_distance.png")
-        fig.savefig(f, dpi=110)
-        plt.close(fig)
-        files.append(f)
+        save(fig, "markers_subject_distance.png")
     # Subject view: angle errors vs angle at 300 mm.
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.8), sharey=True)
     for ax, (exp, key, pub) in zip(axes, (("subject_theta_x", "theta_x_deg", "subject_theta_x_alone_deg"),
@@ -342,11 +339,7 @@ def plot(result: dict[str, Any], out_dir: str) -> list[str]:
     axes[0].set_ylabel("|angle error| (deg)")
     axes[0].legend(fontsize=8)
     fig.suptitle("Subject view at 300 mm")
-    fig.tight_layout()
-    f = os.path.join(out_dir, "markers_subject_angles.png")
-    fig.savefig(f, dpi=110)
-    plt.close(fig)
-    files.append(f)
+    save(fig, "markers_subject_angles.png")
     # Objective view: posture sweeps.
     fig, axes = plt.subplots(1, 3, figsize=(12, 3.8), sharey=True)
     for comp, (ax, exp) in enumerate(zip(axes, ("objective_theta_x", "objective_theta_y", "objective_theta_z"),
@@ -356,20 +349,15 @@ def plot(result: dict[str, Any], out_dir: str) -> list[str]:
             xs, ys = est_values(pts, m, lambda e, x, c=comp: abs(e["rotation_error_deg"][c]))
             ax.semilogy(xs, np.maximum(ys, 1e-5), style, alpha=0.7, label=m)
         for ck, ls, lab in (("crb", "k:", "bound, camera 1 alone (1 sigma)"), ("crb_fused", "k-", "bound, fused")):
-            bx = [p["x"] for p in pts if "error" not in p[ck] and p[ck]["rotation_deg"][comp] is not None]
-            by = [p[ck]["rotation_deg"][comp] for p in pts if "error" not in p[ck]
-                  and p[ck]["rotation_deg"][comp] is not None]
-            if bx:
-                ax.semilogy(bx, by, ls, label=lab)
+            bound = [(p["x"], p[ck]["rotation_deg"][comp]) for p in pts
+                     if "error" not in p[ck] and p[ck]["rotation_deg"][comp] is not None]
+            if bound:
+                ax.semilogy(*zip(*bound, strict=True), ls, label=lab)
         ax.axhline(PUBLISHED[exp + "_deg"], color="r", ls="--", label="published max")
         ax.set_title(exp.replace("objective_", "camera 2 "))
         ax.set_xlabel("angle (deg)")
     axes[0].set_ylabel("|rotation error| (deg)")
     axes[0].legend(fontsize=8)
     fig.suptitle("Objective view: posture, wall at 1900 mm")
-    fig.tight_layout()
-    f = os.path.join(out_dir, "markers_objective_posture.png")
-    fig.savefig(f, dpi=110)
-    plt.close(fig)
-    files.append(f)
+    save(fig, "markers_objective_posture.png")
     return files
