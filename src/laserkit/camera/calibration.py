@@ -302,12 +302,15 @@ def _require_tilt_spread(poses: Sequence[Pose]) -> None:
                                "tilt the board by 20-45 degrees about different axes")
 
 
-def _require_views(n: int, need: int, rejected: Sequence[Rejection]) -> None:
+def _require_views(n: int, need: int, rejected: Sequence[Rejection], what: str = "image(s)",
+                   listed: int = 6) -> None:
+    """Raise unless ``n`` usable views (images or pairs) reach ``need``, naming the first
+    ``listed`` rejections and why."""
     if n >= need:
         return
-    why = "; ".join(f"{r.image}: {r.reason}" for r in rejected[:6])
-    more = f" (and {len(rejected) - 6} more)" if len(rejected) > 6 else ""
-    raise CalibrationError(f"only {n} usable image(s), at least {need} are needed"
+    why = "; ".join(f"{r.image}: {r.reason}" for r in rejected[:listed])
+    more = f" (and {len(rejected) - listed} more)" if len(rejected) > listed else ""
+    raise CalibrationError(f"only {n} usable {what}, at least {need} are needed"
                            + (f" -- rejected: {why}{more}" if why else ""))
 
 

@@ -51,6 +51,7 @@ from laserkit.camera.calibration import (
     MIN_IMAGES,
     CalibrationResult,
     _criteria,
+    _require_views,
     calibrate_camera,
 )
 from laserkit.camera.camera_file import camera_from_dict, camera_to_dict
@@ -473,7 +474,7 @@ def calibrate_stereo(
             rejected.append(Rejection(label, "fewer than 6 board corners seen in both images"))
             continue
         pairs.append((lname, rname, *common))
-    _require_pairs(len(pairs), min_pairs, rejected)
+    _require_views(len(pairs), min_pairs, rejected, "stereo pair(s)", listed=4)
     while True:
         obj = [np.ascontiguousarray(p[2], dtype=np.float32) for p in pairs]
         il = [np.ascontiguousarray(p[3].reshape(-1, 1, 2), dtype=np.float32) for p in pairs]
@@ -506,15 +507,6 @@ def calibrate_stereo(
         right=rcal,
         refine_intrinsics=refine_intrinsics,
     )
-
-
-def _require_pairs(n: int, need: int, rejected: Sequence[Rejection]) -> None:
-    if n >= need:
-        return
-    why = "; ".join(f"{r.image}: {r.reason}" for r in rejected[:4])
-    more = f" (and {len(rejected) - 4} more)" if len(rejected) > 4 else ""
-    raise CalibrationError(f"only {n} usable stereo pair(s), at least {need} are needed"
-                           + (f" -- rejected: {why}{more}" if why else ""))
 
 
 def calibrate_stereo_images(
