@@ -210,8 +210,8 @@ def _detection_map(channels: list[NDArray], color: str) -> NDArray[np.int16]:
     return cv2.boxFilter(e16, cv2.CV_16S, (3, 3), normalize=False)
 
 
-def _candidates(dmap: NDArray, thresh: float | NDArray, pool: int) -> list[tuple[int, int]]:
-    """Local maxima of ``dmap`` above ``thresh`` (a number, or one per pixel, shaped like
+def _candidates(dmap: NDArray, above: NDArray[np.bool_], pool: int) -> list[tuple[int, int]]:
+    """Local maxima of ``dmap`` where ``above`` (the pixels over the threshold, shaped like
     ``dmap``), as full-resolution (v, u).
 
     The threshold mask is any-pooled by ``pool`` (an area resize of the mask, which keeps a
@@ -223,7 +223,7 @@ def _candidates(dmap: NDArray, thresh: float | NDArray, pool: int) -> list[tuple
     H, W = dmap.shape
     # 255, not 1: an area resize rounds the mean of the pooled cell, and one hot pixel in 16
     # must survive (255 / 16 > 0.5).
-    mask = (dmap > thresh).astype(np.uint8) * np.uint8(255)
+    mask = above.astype(np.uint8) * np.uint8(255)
     if pool > 1:
         small = cv2.resize(mask, (W // pool, H // pool), interpolation=cv2.INTER_AREA)
         small = (small > 0).astype(np.uint8)
@@ -347,12 +347,12 @@ def detect_spots(
             # each candidate is then checked at its own brightness.
             nm = noise_model[c]
             k3 = p.threshold_sigma * 3.0
-            thr: float | NDArray = max(k3 * float(nm.sigma(0.0)), 3.0 * p.min_peak_dn)
-            if nm.b > 0 and np.count_nonzero(dmap > thr) > 1e-3 * H * W:
+            above = dmap > max(k3 * float(nm.sigma(0.0)), 3.0 * p.min_peak_dn)
+            if nm.b > 0 and np.count_nonzero(above) > 1e-3 * H * W:
                 grey = cv2.transform(img, np.full((1, 3), 1.0 / 3.0)).astype(np.float32)
                 bright = cv2.blur(grey, (3, 3))
-                thr = np.maximum(k3 * np.sqrt(np.maximum(nm.a + nm.b * bright, 0.09)), 3.0 * p.min_peak_dn)
-            for v, u in _candidates(dmap, thr, pool):
+                above = dmap > np.maximum(k3 * np.sqrt(np.maximum(nm.a + nm.b * bright, 0.09)), 3.0 * p.min_peak_dn)
+            for v, u in _candidates(dmap, above, pool):
                 win = img[max(v - 1, 0):v + 2, max(u - 1, 0):u + 2].astype(np.float32)
                 b_loc = float(win.mean())
                 if float(dmap[v, u]) > k3 * float(nm.sigma(b_loc)):

@@ -385,26 +385,26 @@ def estimate_objective(
     views = subject_alternatives(cam1, rig1, spots1, gate_px=gate_px, sigma_floor_px=sigma_floor_px)
     if len(views) > 1 and method == "paper":  # the published method has no joint model to decide
         raise ambiguity_error(views, spots1)
-    results: list[tuple[ObjectiveView, SubjectView]] = []
+    results: list[ObjectiveView] = []
     errors: list[str] = []
     for sv in views:
         try:
-            results.append((_objective_from_subject(cam1, rig1, rig2, spots1, sv, method, cam2, spots2, gate_px,
-                                                    sigma_floor_px, min_beams, starts_per_hypothesis), sv))
+            results.append(_objective_from_subject(cam1, rig1, rig2, spots1, sv, method, cam2, spots2, gate_px,
+                                                   sigma_floor_px, min_beams, starts_per_hypothesis))
         except EstimationError as exc:
             if len(views) == 1:
                 raise
             errors.append(str(exc))
     if not results:
         raise EstimationError(f"no reading of camera 1's own spots gives camera 2's pose: {errors[0]}")
-    results.sort(key=lambda r: r[0].chi2)
-    if len(results) > 1 and _tie(results[0][0].chi2, results[1][0].chi2):
+    results.sort(key=lambda r: r.chi2)
+    if len(results) > 1 and _tie(results[0].chi2, results[1].chi2):
         a, b = results[0], results[1]
         raise EstimationError(
             "ambiguous spot-to-beam correspondence of camera 1's own spots: two readings explain all spots about "
-            f"equally well (chi2 {a[0].chi2:.1f} and {b[0].chi2:.1f}; camera 2 at "
-            f"{np.round(a[0].position_mm, 1).tolist()} or {np.round(b[0].position_mm, 1).tolist()} mm)")
-    return results[0][0]
+            f"equally well (chi2 {a.chi2:.1f} and {b.chi2:.1f}; camera 2 at "
+            f"{np.round(a.position_mm, 1).tolist()} or {np.round(b.position_mm, 1).tolist()} mm)")
+    return results[0]
 
 
 def _objective_from_subject(cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, spots1: Sequence[Spot],
