@@ -146,7 +146,8 @@ class BatchLMResult:
 
 def batch_lm(model: BatchModel, X0: NDArray, sel: NDArray | None = None, *, max_iter: int = 60,
              free: NDArray | None = None, tol: float = 1e-7, atol: float = 1e-3,
-             stop: Callable[[NDArray, NDArray, NDArray], NDArray] | None = None) -> BatchLMResult:
+             stop: Callable[[NDArray, NDArray, NDArray], NDArray] | None = None,
+             lam0: float = 1e-3) -> BatchLMResult:
     """Levenberg-Marquardt on every row of X0 (S, 9) at once.
 
     ``sel`` (S,) maps rows to the batch element whose pixels they fit (hypotheses x starts).
@@ -163,7 +164,7 @@ def batch_lm(model: BatchModel, X0: NDArray, sel: NDArray | None = None, *, max_
     steps = STEPS[fi]
     r = model.residuals(X, sel)
     cost = np.where(np.all(np.isfinite(r), axis=1), np.einsum("sm,sm->s", r, r), np.inf)
-    lam = np.full(S, 1e-3)
+    lam = np.full(S, float(lam0))
     nu = np.full(S, 2.0)
     rejects = np.zeros(S, int)
     active = np.isfinite(cost)
@@ -225,8 +226,10 @@ def batch_lm(model: BatchModel, X0: NDArray, sel: NDArray | None = None, *, max_
         rejects[wi] += 1
         done = np.zeros(S, bool)
         done[bi[(rel < tol) | (gain < atol) | (np.linalg.norm(dx[better], axis=1) < 1e-12)]] = True
-        # Several rejected steps in a row with growing damping: a minimum (or a dead end).
-        done[wi[(rejects[wi] >= 8) | (lam[wi] > 1e10)]] = True
+        # Several rejected steps in a row with growing damping: a minimum (or a dead end); or a
+        # rejected step that promised less than atol anyway (at the minimum, where the forward-
+        # difference Jacobian's error is larger than what is left to gain).
+        done[wi[(rejects[wi] >= 8) | (lam[wi] > 1e10) | (pred[~better] < atol)]] = True
         if it == 15:
             # Rows far worse than the best after a while are in another basin: stop them.
             done |= cost > 1e3 * max(float(np.min(cost)), 1.0)

@@ -41,58 +41,212 @@ def _canonical_grid(max_tilt_deg: float, step_deg: float, roll_step_deg: float) 
     return R
 
 
-def _rotation_grid(n: NDArray, max_tilt_deg: float = 75.0, step_deg: float = 12.5,
-                   roll_step_deg: float = 15.0) -> NDArray[np.float64]:
-    """Rotations (G, 3, 3) whose z axis spans a cap of directions around the wall normal ``n``
-    and every roll: the canonical grid carried into the wall's frame."""
+def _wall_frame(n: NDArray) -> NDArray[np.float64]:
+    """Rotation (3, 3) from a frame whose z axis is the wall normal ``n`` to camera 1's."""
     e1 = np.array([1.0, 0.0, 0.0]) - n[0] * n
     e1 /= np.linalg.norm(e1)
-    R_1w = np.column_stack([e1, np.cross(n, e1), n])
-    return R_1w[None] @ _canonical_grid(max_tilt_deg, step_deg, roll_step_deg)
+    return np.column_stack([e1, np.cross(n, e1), n])
 
 
-def _grid_poses(P: NDArray, o: NDArray, b: NDArray, n: NDArray, d: float, grid: NDArray, keep: int = 3
-                ) -> list[list[tuple[NDArray, NDArray, float]]]:
+class _GridTables:
+    """What the grid search needs of a beam set on the canonical grid (wall normal +z), for
+    every rotation: it depends on the beams alone, so it is computed once per rig and reused
+    for every frame and assignment (the wall's own rotation is applied to the points instead).
+
+    Arrays (G rotations, K beams): ``m`` beam directions and ``Ro`` rotated origins (G, K, 3);
+    ``MMt`` the stacked ``m_k m_k^T`` as (G * 3, K * 3) and ``MMf`` as (G, 9 K); ``QRo`` the
+    origins' part across the beams (G, K, 3) and ``QRo_sum`` (G, 3, 1); ``RoQRo`` (G,);
+    ``Ainv`` (G, 3, 3); ``valid`` (G,) bool: every beam towards the wall and the system regular;
+    ``ahead`` (G,): how far beyond the beams' origins the wall must lie (mm, >= 0).
+    """
+
+    def __init__(self, o: NDArray, b: NDArray, grid: NDArray) -> None:
+        G, K = grid.shape[0], o.shape[0]
+        gf = grid.reshape(G * 3, 3)
+        m = np.ascontiguousarray((gf @ b.T).reshape(G, 3, K).transpose(0, 2, 1))
+        Ro = np.ascontiguousarray((gf @ o.T).reshape(G, 3, K).transpose(0, 2, 1))
+        MM = m[..., :, None] * m[..., None, :]
+        Ainv, det = _inv3_sym(K * np.eye(3)[None] - MM.sum(axis=1))  # (sum_k Q_k)^-1
+        self.QRo = Ro - m * np.einsum("gki,gki->gk", m, Ro)[..., None]
+        self.QRo_sum = self.QRo.sum(axis=1)[..., None]
+        self.QRo_flat = self.QRo.reshape(G, K * 3)
+        self.RoQRo = np.einsum("gki,gki->g", Ro, self.QRo)
+        self.MMt = np.ascontiguousarray(MM.transpose(0, 2, 1, 3).reshape(G * 3, K * 3))
+        self.MMf = MM.reshape(G, K * 9)
+        self.Ainv = Ainv
+        self.valid = (m[..., 2].min(axis=1) > 0) & (det > 1e-12)
+        self.ahead = np.maximum(Ro[..., 2].max(axis=1), 0.0)
+        self.grid = grid
+
+
+@lru_cache(maxsize=16)
+def _grid_tables(o_bytes: bytes, b_bytes: bytes, max_tilt_deg: float = 75.0, step_deg: float = 12.5,
+                 roll_step_deg: float = 15.0) -> _GridTables:
+    o = np.frombuffer(o_bytes).reshape(-1, 3)
+    b = np.frombuffer(b_bytes).reshape(-1, 3)
+    return _GridTables(o, b, _canonical_grid(max_tilt_deg, step_deg, roll_step_deg))
+
+
+def _inv3_sym(A: NDArray) -> tuple[NDArray, NDArray]:
+    """Inverses (G, 3, 3) and determinants (G,) of symmetric 3x3 matrices by the adjugate; a
+    singular one gets a zero inverse and determinant 0."""
+    a, b_, c, d, e, f = A[:, 0, 0], A[:, 0, 1], A[:, 0, 2], A[:, 1, 1], A[:, 1, 2], A[:, 2, 2]
+    c00, c01, c02 = d * f - e * e, c * e - b_ * f, b_ * e - c * d
+    c11, c12, c22 = a * f - c * c, b_ * c - a * e, a * d - b_ * b_
+    det = a * c00 + b_ * c01 + c * c02
+    inv_det = np.where(np.abs(det) > 1e-12, 1.0 / np.where(det == 0, 1.0, det), 0.0)
+    adj = np.stack([c00, c01, c02, c01, c11, c12, c02, c12, c22], axis=1).reshape(-1, 3, 3)
+    return adj * inv_det[:, None, None], det
+
+
+def _grid_poses(P: NDArray, o: NDArray, b: NDArray, n: NDArray, d: float, keep: int = 3
+                ) -> tuple[NDArray, NDArray, NDArray]:
     """Best poses of a rotation grid for assignments sharing the same beams.
 
     For each rotation R the translation that best puts the beams through the wall points is
-    linear (points-to-lines least squares: ``sum_k (I - m_k m_k^T) (P_k - R o_k - T) = 0`` with
-    ``m_k = R b_k``), so the whole grid is scored at once for every assignment; the matrix of
-    that system depends only on the beams, not on which spots are assigned to them.
+    linear (points-to-lines least squares: ``sum_k Q_k (P_k - R o_k - T) = 0`` with the
+    projector ``Q_k = I - m_k m_k^T`` off the beam direction ``m_k = R b_k``), so the whole
+    grid is scored at once for every assignment.
+
+    The minimum over T is ``sum_k v_k^T Q_k v_k - c^T A^-1 c`` (``v_k = P_k - R o_k``,
+    ``c = sum_k Q_k v_k``, ``A = sum_k Q_k``). Everything that depends on the rotation alone
+    comes from :class:`_GridTables` (once per rig); the terms that mix the assignment (P) with
+    the rotation are matrix products over the flattened (k, i, j) indices. Together about 8x
+    faster than evaluating the (H, G, K, 3) residuals directly (2700 rotations x 12
+    assignments: 30 -> 4 ms).
 
     Parameters
     ----------
     P : ndarray, shape (H, K, 3)
-        Wall points of the spots for H assignments of the same K beams.
+        Wall points (camera 1's frame) of the spots for H assignments of the same K beams.
     o, b : ndarray, shape (K, 3)
-    grid : ndarray, shape (G, 3, 3)
+        The beams' origins and directions in camera 2's frame.
+    n, d : wall normal (3,) and distance (mm) in camera 1's frame.
 
     Returns
     -------
-    list (H) of lists of (R, T, cost mm^2), best first, at most ``keep`` each.
+    R (H, k, 3, 3), T (H, k, 3), cost (H, k) mm^2: each assignment's ``k = min(keep, G)`` best
+    grid poses, best first (an invalid pose costs inf).
     """
-    m = np.einsum("gij,kj->gki", grid, b)  # (G, K, 3)
-    Ro = np.einsum("gij,kj->gki", grid, o)  # (G, K, 3)
+    tab = _grid_tables(np.ascontiguousarray(o, np.float64).tobytes(), np.ascontiguousarray(b, np.float64).tobytes())
+    grid = tab.grid
+    H, K = P.shape[:2]
+    G = grid.shape[0]
+    R_1w = _wall_frame(n)
+    # The cost is invariant to a common shift of the points (T absorbs it): centring them
+    # (sum_k P_k = 0) keeps the products small, so their differences lose no precision.
+    Pw = P @ R_1w  # the wall's frame: normal +z
+    Pc = Pw.mean(axis=1)  # (H, 3)
+    Pk = Pw - Pc[:, None, :]
+    # c = sum_k Q_k (P_k - R o_k) = -sum_k m_k m_k^T P_k - sum_k Q_k R o_k (centred points)
+    c = -(tab.MMt @ Pk.reshape(H, K * 3).T).reshape(G, 3, H) - tab.QRo_sum
+    # sum_k v^T Q v = sum_k (|P|^2 - P^T m m^T P - 2 P . Q R o + R o . Q R o)
+    PP = (Pk[..., :, None] * Pk[..., None, :]).reshape(H, K * 9)
+    vQv = (np.einsum("hki,hki->h", Pk, Pk)[None] - tab.MMf @ PP.T
+           - 2.0 * (tab.QRo_flat @ Pk.reshape(H, K * 3).T) + tab.RoQRo[:, None])  # (G, H)
+    T = tab.Ainv @ c  # (G, 3, H), centred wall frame
+    cost = (vQv - np.einsum("gih,gih->gh", c, T)).T  # (H, G)
+    # Every laser and camera 2 on camera 1's side of the wall (z of R o_k + T below d).
+    ok = ((T[:, 2, :].T + Pc[:, 2:3]) < d - tab.ahead[None]) & tab.valid[None]
+    cost = np.where(ok, np.maximum(cost, 0.0), np.inf)
+    k = min(keep, G)
+    part = np.argpartition(cost, k - 1, axis=1)[:, :k] if k < G else np.tile(np.arange(G), (H, 1))
+    order = np.take_along_axis(part, np.argsort(np.take_along_axis(cost, part, axis=1), axis=1, kind="stable"),
+                               axis=1)  # (H, k) best first
+    Rs = R_1w @ grid[order]  # (H, k, 3, 3)
+    Ts = (T[order, :, np.arange(H)[:, None]] + Pc[:, None, :]) @ R_1w.T  # (H, k, 3)
+    return Rs, Ts, np.take_along_axis(cost, order, axis=1)
+
+
+def _line_residuals(P: NDArray, o: NDArray, b: NDArray, R: NDArray, n: NDArray, d: float
+                    ) -> tuple[NDArray, NDArray]:
+    """Offsets (S, K * 3, mm) of the wall points from the beams' lines at rotations R
+    (S, 3, 3), with camera 2's position T (S, 3) the best for each rotation (closed form, as
+    in :func:`_grid_poses`); a pose with a laser or camera 2 beyond the wall, or a beam away
+    from it, has infinite offsets."""
+    m = R @ b.T  # (S, 3, K)
+    Ro = R @ o.T
+    m = m.transpose(0, 2, 1)
+    Ro = Ro.transpose(0, 2, 1)  # (S, K, 3)
     K = o.shape[0]
-    A = K * np.eye(3)[None] - np.einsum("gki,gkj->gij", m, m)  # sum_k (I - m m^T)
-    try:
-        Ainv = np.linalg.inv(A)
-    except np.linalg.LinAlgError:
-        return [[] for _ in range(P.shape[0])]
-    v = P[:, None, :, :] - Ro[None]  # (H, G, K, 3)
-    mv = np.einsum("gki,hgki->hgk", m, v)
-    c = v.sum(axis=2) - np.einsum("gki,hgk->hgi", m, mv)  # (H, G, 3)
-    T = np.einsum("gij,hgj->hgi", Ainv, c)
-    w = v - T[:, :, None, :]
-    t = np.einsum("gki,hgki->hgk", m, w)
-    cost = np.einsum("hgki,hgki->hg", w, w) - np.einsum("hgk,hgk->hg", t, t)
-    ok = (t.min(axis=2) > 0) & ((m @ n).min(axis=1) > 0)[None] & (d - T @ n > 0)
-    cost = np.where(ok, cost, np.inf)
-    out = []
-    for h in range(P.shape[0]):
-        order = np.argsort(cost[h])[:keep]
-        out.append([(grid[g], T[h, g], float(cost[h, g])) for g in order if np.isfinite(cost[h, g])])
-    return out
+    v = P - Ro
+    Qv = v - m * np.einsum("ski,ski->sk", m, v)[..., None]
+    A = K * np.eye(3)[None] - m.transpose(0, 2, 1) @ m
+    Ainv, det = _inv3_sym(A)
+    T = (Ainv @ Qv.sum(axis=1)[..., None])[..., 0]  # (S, 3)
+    w = v - T[:, None, :]
+    r = (w - m * np.einsum("ski,ski->sk", m, w)[..., None]).reshape(len(R), -1)
+    bad = ((np.einsum("ski,i->sk", Ro, n) + (T @ n)[:, None]).max(axis=1) >= d) | ((m @ n).min(axis=1) <= 0) | (
+        det <= 1e-12)
+    r[bad] = np.inf
+    return r, T
+
+
+def _refine_poses(P: NDArray, o: NDArray, b: NDArray, R0: NDArray, n: NDArray, d: float, iters: int = 30
+                  ) -> tuple[NDArray, NDArray, NDArray]:
+    """Levenberg-Marquardt over the rotation alone of the points-to-lines cost, camera 2's
+    position eliminated in closed form at every rotation (variable projection).
+
+    A grid pose of nearly parallel beams lies anywhere along the long valley in which camera
+    2's tilt trades against its sideways position (20 deg and 400 mm away is common); the joint
+    model in camera 1's image then crawls along it for 15-30 iterations. With the position
+    profiled out the valley is a wide, shallow bowl over three parameters, crossed in a few
+    steps, and each step costs a fraction of an image-model step.
+
+    Parameters
+    ----------
+    P : ndarray, shape (S, K, 3)
+        Wall points (camera 1's frame) of each start's assignment.
+    o, b : ndarray, shape (K, 3)
+    R0 : ndarray, shape (S, 3, 3)
+        Starting rotations.
+
+    Returns
+    -------
+    R (S, 3, 3), T (S, 3), cost (S,) mm^2.
+    """
+    from laserkit.geometry import rodrigues
+
+    S = R0.shape[0]
+    R = np.array(R0, float)
+    r, T = _line_residuals(P, o, b, R, n, d)
+    cost = np.einsum("sm,sm->s", r, r)
+    cost[~np.isfinite(cost)] = np.inf
+    lam = np.full(S, 1e-3)
+    active = np.isfinite(cost)
+    h = 1e-6
+    steps = rodrigues(h * np.eye(3))  # (3, 3, 3): small rotations about each axis
+    for _ in range(iters):
+        idx = np.flatnonzero(active)
+        if idx.size == 0:
+            break
+        Rp = (steps[None] @ R[idx][:, None]).reshape(-1, 3, 3)  # left-multiplied: about camera 1's axes
+        rp, _ = _line_residuals(np.repeat(P[idx], 3, axis=0), o, b, Rp, n, d)
+        J = ((rp.reshape(idx.size, 3, -1) - r[idx][:, None, :]) / h).transpose(0, 2, 1)  # (s, M, 3)
+        J = np.where(np.isfinite(J), J, 0.0)
+        A = J.transpose(0, 2, 1) @ J
+        g = (J.transpose(0, 2, 1) @ r[idx][..., None])[..., 0]
+        diag = np.maximum(np.einsum("sii->si", A), 1e-12)
+        Ad = A + (lam[idx, None] * diag)[:, :, None] * np.eye(3)[None]
+        Ainv, det = _inv3_sym(Ad)
+        dx = -(Ainv @ g[..., None])[..., 0]
+        Rn = rodrigues(dx) @ R[idx]
+        rn, Tn = _line_residuals(P[idx], o, b, Rn, n, d)
+        cn = np.einsum("sm,sm->s", rn, rn)
+        better = np.isfinite(cn) & (cn < cost[idx]) & (det > 0)
+        bi = idx[better]
+        gain = cost[bi] - cn[better]
+        R[bi], T[bi], r[bi], cost[bi] = Rn[better], Tn[better], rn[better], cn[better]
+        lam[bi] = np.maximum(lam[bi] / 3.0, 1e-9)
+        wi = idx[~better]
+        lam[wi] *= 4.0
+        done = np.zeros(S, bool)
+        # Converged: the step gains under 1e-4 mm^2 (spot noise is ~0.01 mm^2 per spot) or
+        # under 1e-6 relative; or it keeps being rejected.
+        done[bi[(gain < 1e-4) | (gain < 1e-6 * cost[bi])]] = True
+        done[wi[lam[wi] > 1e8]] = True
+        active &= ~done
+    return R, T, cost
 
 
 MAX_HYPOTHESES = 5000

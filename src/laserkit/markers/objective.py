@@ -34,12 +34,13 @@ from laserkit.laser.spots import Spot
 from laserkit.markers._batch import BatchModel, batch_lm
 from laserkit.markers._search import (
     MAX_HYPOTHESES,
+    _canonical_grid,
     _distinct,
     _grid_poses,
     _hypotheses,
     _kabsch,
     _mirror,
-    _rotation_grid,
+    _refine_poses,
 )
 from laserkit.markers._solve import levenberg_marquardt
 from laserkit.markers.objective_model import (
@@ -52,7 +53,6 @@ from laserkit.markers.objective_model import (
     _own_group,
     _Problem,
     _spot_group,
-    _wall_points,
     joint_residuals,
     params_from_pose,
     pose_from_params,
@@ -187,7 +187,8 @@ def _polish(c: _Cand, cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, cam2: Cam
             calibrated_noise: bool = True) -> _Cand:
     """Refine a candidate to full convergence, with the calibration spread in the noise."""
     obs = _inflate(c.obs, c.obs, c.x, cam1, rig1, rig2, cam2) if calibrated_noise else c.obs
-    r = batch_lm(_model(cam1, rig1, rig2, obs, cam2), c.x[None], max_iter=100, tol=1e-10, atol=1e-4)
+    # Started at a minimum (of slightly different weights): Gauss-Newton steps, barely damped.
+    r = batch_lm(_model(cam1, rig1, rig2, obs, cam2), c.x[None], max_iter=100, tol=1e-10, atol=1e-4, lam0=1e-7)
     if not np.isfinite(r.cost[0]):
         return c
     return _Cand(float(r.cost[0]), c.assignment, r.x[0], r.jacobian[0], obs)
@@ -211,50 +212,83 @@ def _cam1_candidates(cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, sv: Subjec
     """Candidates from camera 1's image alone: a rotation grid scores every assignment, the
     survivors are optimised from distinct starts in one batch."""
     plane = sv.plane
-    grid = _rotation_grid(plane.normal)
+    n_grid = _canonical_grid(75.0, 12.5, 15.0).shape[0]
     groups: dict[tuple[int, ...], list[tuple[dict[int, int], tuple]]] = {}
     for a in hyps:
         grp = _spot_group(a, spots1, floor)
         groups.setdefault(tuple(int(i) for i in grp[0]), []).append((a, grp))
+    # Every spot's wall point once (undistortion is iterative), picked per assignment.
+    rays = cam1.unproject(np.array([[s.u, s.v] for s in spots1]).reshape(-1, 2))
+    nd = rays @ plane.normal
+    meets = nd > 1e-9
+    wall = rays * (plane.distance_mm / np.where(meets, nd, 1.0))[:, None]
     out: list[_Cand] = []
     for beams_t, members in groups.items():
         beams = np.array(beams_t)
         kept, P = [], []
         for a, grp in members:
-            try:
-                P.append(_wall_points(cam1, grp[1], plane))
+            k = [a[int(i)] for i in grp[0]]
+            if meets[k].all():  # an assignment with a spot whose ray misses the wall is no pose
+                P.append(wall[k])
                 kept.append((a, grp))
-            except EstimationError:
-                continue
         if not kept:
             continue
-        poses = []
-        chunk = max(1, int(2e6 // (grid.shape[0] * len(beams) * 3)))  # bound the (H, G, K, 3) arrays
-        for c0 in range(0, len(P), chunk):
-            poses += _grid_poses(np.array(P[c0:c0 + chunk]), rig2.origins[beams], rig2.directions[beams],
-                                 plane.normal, plane.distance_mm, grid, keep=80)
-        kept3 = [(a, grp, ps) for (a, grp), ps in zip(kept, poses, strict=True) if ps]
-        if not kept3:
+        chunk = max(1, int(2e6 // (n_grid * 3)))  # bound the (G, 3, H) arrays
+        found = [_grid_poses(np.array(P[c0:c0 + chunk]), rig2.origins[beams], rig2.directions[beams],
+                             plane.normal, plane.distance_mm, keep=80) for c0 in range(0, len(P), chunk)]
+        g_R = np.concatenate([f[0] for f in found])
+        g_T = np.concatenate([f[1] for f in found])
+        g_c = np.concatenate([f[2] for f in found])  # (H, k), best first
+        if not np.isfinite(g_c[:, 0]).any():
             continue
         # Wrong assignments fit the beams' lines orders of magnitude worse than the right one
         # already on the grid: keep those within a factor 100 of the best.
-        g_min = min(ps[0][2] for _, _, ps in kept3)
-        kept3 = [h for h in kept3 if h[2][0][2] <= max(100.0 * g_min, g_min + 1.0)]
-        uv = np.array([grp[1] for _, grp, _ in kept3])
-        w = np.array([1.0 / grp[2] for _, grp, _ in kept3])
-        i1, uv1, s1 = own
-        model = BatchModel(cam1, rig1.origins[i1], rig1.directions[i1], uv1, 1.0 / s1,
-                           rig2.origins[beams], rig2.directions[beams], uv, w)
-        X0, sel = [], []
-        for h, (_a, _grp, ps) in enumerate(kept3):
-            best_R, best_T = ps[0][0], ps[0][1]
+        g_min = float(g_c[:, 0].min())
+        kept3 = [(a, grp, (g_R[h], g_T[h], g_c[h]), P[h]) for h, (a, grp) in enumerate(kept)
+                 if g_c[h, 0] <= max(100.0 * g_min, g_min + 1.0)]
+        seed_R, seed_h = [], []
+        for h, (_a, _grp, (Rs, Ts, cs), _P) in enumerate(kept3):
             # The best grid pose, its mirror (camera 2's tilt reflected about the wall normal:
             # the second minimum of nearly parallel beams), and other distinct grid poses.
-            seeds = [(best_R, best_T), _mirror(best_R, best_T, plane)]
-            seeds += [(R_, T_) for R_, T_, _ in ps[1:]]
-            for R, T in _distinct(seeds, limit=starts):
-                X0.append(np.concatenate([sv.params, Rotation.from_matrix(R).as_rotvec(), T]))
-                sel.append(h)
+            seeds = [(Rs[0], Ts[0]), _mirror(Rs[0], Ts[0], plane)]
+            seeds += [(Rs[j], Ts[j]) for j in range(1, len(cs)) if np.isfinite(cs[j])]
+            for R, _T in _distinct(seeds, limit=starts):
+                seed_R.append(R)
+                seed_h.append(h)
+        o2, b2 = rig2.origins[beams], rig2.directions[beams]
+        R_ref, T_ref, c_ref = _refine_poses(np.array([kept3[h][3] for h in seed_h]), o2, b2, np.array(seed_R),
+                                            plane.normal, plane.distance_mm)
+        # Starts that reached the same minimum are one start; minima whose lines fit far worse
+        # than the best (beyond 100x, and beyond what spot noise could explain: 64 x the
+        # spots' variance on the wall, at least 1 mm^2) are wrong assignments or dead ends.
+        # (The final choice, and the ambiguity test, are made on camera 1's image.)
+        i1, uv1, s1 = own
+        mm_per_px = plane.distance_mm / cam1.fx
+        tol = max(1.0, 64.0 * float(np.mean([np.sum((grp[2] * mm_per_px) ** 2) for _, grp, _, _ in kept3])))
+        finite = np.flatnonzero(np.isfinite(c_ref))
+        if finite.size == 0:
+            continue
+        c_best = float(c_ref[finite].min())
+        X0, sel = [], []
+        taken: list[tuple[int, NDArray, NDArray]] = []
+        for j in finite[np.argsort(c_ref[finite], kind="stable")]:
+            if c_ref[j] > max(100.0 * c_best, c_best + tol):
+                break
+            h = seed_h[j]
+            if any(h == h2 and np.linalg.norm(T_ref[j] - T2) < 20.0
+                   and np.degrees(np.arccos(np.clip((np.trace(R_ref[j].T @ R2) - 1.0) / 2.0, -1.0, 1.0))) < 2.0
+                   for h2, R2, T2 in taken):
+                continue
+            taken.append((h, R_ref[j], T_ref[j]))
+            X0.append(np.concatenate([sv.params, Rotation.from_matrix(R_ref[j]).as_rotvec(), T_ref[j]]))
+            sel.append(h)
+        used = sorted(set(sel))
+        remap = {h: k for k, h in enumerate(used)}
+        kept3 = [kept3[h] for h in used]
+        sel = [remap[h] for h in sel]
+        uv = np.array([grp[1] for _, grp, _, _ in kept3])
+        w = np.array([1.0 / grp[2] for _, grp, _, _ in kept3])
+        model = BatchModel(cam1, rig1.origins[i1], rig1.directions[i1], uv1, 1.0 / s1, o2, b2, uv, w)
         sel_a = np.array(sel)
         last: dict[str, Any] = {"cost": None}
 
@@ -275,11 +309,12 @@ def _cam1_candidates(cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, sv: Subjec
                              for k in range(len(cost))])
             return same | settled
 
-        # Basins are told apart by chi^2 differences of order 1: stop at 0.01.
-        res = batch_lm(model, np.array(X0), sel_a, stop=joined, atol=1e-2)
+        # Basins are told apart by chi^2 differences of order 1: stop at 0.01. The starts are
+        # minima of the lines' fit, close to the image's: barely damped steps.
+        res = batch_lm(model, np.array(X0), sel_a, stop=joined, atol=1e-2, lam0=1e-7)
         for k in range(len(X0)):
             if np.isfinite(res.cost[k]):
-                a, grp, _ = kept3[sel[k]]
+                a, grp, _, _ = kept3[sel[k]]
                 out.append(_Cand(float(res.cost[k]), a, res.x[k], res.jacobian[k], Observations(own, grp)))
     out.sort(key=lambda c: c.chi2)
     return out
@@ -301,16 +336,17 @@ def _fused_candidates(cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, sv: Subje
     if X2 is None:
         return []
     c2own = (idx2, np.array([[s.u, s.v] for s in sv2.spots]), np.array([s.sigma_px for s in sv2.spots]))
+    rays = cam1.unproject(np.array([[s.u, s.v] for s in spots1]).reshape(-1, 2))  # once: undistortion iterates
+    nd = rays @ sv.plane.normal
     scored = []
     for a in hyps:
         common = [int(i) for i in idx2 if int(i) in a]
         if len(common) < 3:
             continue
-        uv = np.array([[spots1[a[i]].u, spots1[a[i]].v] for i in common])
-        try:
-            P = _wall_points(cam1, uv, sv.plane)
-        except EstimationError:
+        k = [a[i] for i in common]
+        if np.any(nd[k] <= 1e-9):  # a spot's ray misses the wall
             continue
+        P = rays[k] * (sv.plane.distance_mm / nd[k])[:, None]
         q = X2[[list(idx2).index(i) for i in common]]
         R, T = _kabsch(q, P)
         rms = float(np.sqrt(np.mean(np.sum((q @ R.T + T - P) ** 2, axis=1))))
@@ -327,7 +363,8 @@ def _fused_candidates(cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, sv: Subje
         grp = _spot_group(a, spots1, floor)
         c2oth = _predicted_matches(rig1, x0, cam2, spots2, gate_px, floor, to_cam2=True)
         obs = Observations(own, grp, c2own, c2oth)
-        r = batch_lm(_model(cam1, rig1, rig2, obs, cam2), x0[None], max_iter=100)
+        # Absolute orientation of the two spot sets is close: lightly damped steps.
+        r = batch_lm(_model(cam1, rig1, rig2, obs, cam2), x0[None], max_iter=100, lam0=1e-6)
         if np.isfinite(r.cost[0]):
             out.append(_Cand(float(r.cost[0]), a, r.x[0], r.jacobian[0], obs))
     out.sort(key=lambda c: c.chi2)

@@ -20,7 +20,7 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from laserkit.camera import CameraModel
-from laserkit.errors import EstimationError, InputError
+from laserkit.errors import InputError
 from laserkit.geometry import Plane, Pose, left_jacobian
 from laserkit.laser.spots import Spot
 from laserkit.markers._batch import BatchModel
@@ -273,14 +273,6 @@ def _model(cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, obs: Observations, c
             j, uv, sg = obs.c2_other
             m.o_c2oth, m.b_c2oth, m.uv_c2oth, m.w_c2oth = rig1.origins[j], rig1.directions[j], uv, 1.0 / sg
     return m
-
-
-def _wall_points(camera: CameraModel, uv: NDArray, plane: Plane) -> NDArray:
-    rays = camera.unproject(uv)
-    nd = rays @ plane.normal
-    if np.any(nd <= 1e-9):
-        raise EstimationError("a spot's ray does not meet the wall")
-    return rays * (plane.distance_mm / nd)[:, None]
 
 
 def _own_group(sv: SubjectView, rig: BeamRig) -> tuple[NDArray, NDArray, NDArray]:
