@@ -127,3 +127,20 @@ def test_camera_2_spot_on_an_own_beams_image_is_decided_by_the_joint_model(rng):
         want = CAM.project(np.array([[50.0, -50.0, 1900.0]]))[0]
         assert np.hypot(*(np.array(own["s1"]) - want)) < 0.1  # the real s1 spot, not t2's
         assert np.all(np.abs(est.position_mm - truth.t_mm) < 5 * est.position_std_mm() + 1.0)
+
+
+def test_theta_z_excess_of_camera_1_alone_is_the_tilts_doing():
+    """bench markers' tilt oracle: held at the true tilt, camera 1 alone's rotation about z
+    comes within its bound (with the tilt fitted, the tilt's 1-2 deg errors leak into it at
+    second order; docs/inspect.md)."""
+    from laserkit.bench.markers import _rigs, markdown, tilt_oracle
+
+    rows = tilt_oracle(_rigs(0), draws=8)
+    assert [r["theta_z_deg"] for r in rows] == [0.0, 40.0]
+    for r in rows:
+        assert r["runs"] >= 5
+        known, bound = np.array(r["tilt_known_rms_deg"]), np.array(r["bound_deg"])
+        assert known[0] == 0.0 and known[1] == 0.0  # held
+        assert 0.0 < known[2] < 1.5 * bound[2]
+        assert np.all(np.isfinite(r["free_rms_deg"]))
+    assert "tilt held at the truth" in markdown({"summary": [], "tilt_oracle": rows})

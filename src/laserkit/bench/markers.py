@@ -20,10 +20,12 @@ from laserkit.camera import inspect_camera
 from laserkit.errors import EstimationError
 from laserkit.geometry import Plane, Pose
 from laserkit.laser.spots import detect_spots
+from laserkit.markers._batch import batch_lm
 from laserkit.markers.bounds import objective_crb, subject_crb
-from laserkit.markers.objective import estimate_objective
+from laserkit.markers.objective import _inflate, estimate_objective
+from laserkit.markers.objective_model import Observations, _model, params_from_pose, pose_from_params
 from laserkit.markers.rig import Beam, BeamRig, objective_rig, subject_rig
-from laserkit.markers.simulate import perturb_rig
+from laserkit.markers.simulate import perturb_rig, synthetic_spots
 from laserkit.markers.subject import estimate_subject
 from laserkit.markers.wall import normal_from_angles
 from laserkit.sim import render
@@ -177,10 +179,62 @@ def run(quick: bool = False, progress: Callable[[int, int], None] | None = None,
         results.setdefault(name, []).append(row)
         if progress:
             progress(i + 1, len(jobs))
-    return {"experiments": results, "summary": _summary(results), "quick": quick,
+    oracle = tilt_oracle(rigs, 10 if quick else 60)
+    return {"experiments": results, "summary": _summary(results), "quick": quick, "tilt_oracle": oracle,
             "install_error": {"direction_deg": float(np.degrees(INSTALL_ERROR[0])), "origin_mm": INSTALL_ERROR[1]},
             "calibration_residual": {"direction_deg": float(np.degrees(CALIBRATION_RESIDUAL[0])),
                                      "origin_mm": CALIBRATION_RESIDUAL[1]}}
+
+
+def tilt_oracle(rigs: dict[str, Any], draws: int, seed: int = 5, sigma_px: float = 0.005) -> list[dict[str, Any]]:
+    """Camera 1 alone, camera 2 parallel to the wall and turned about z (the theta_z sweep):
+    is the excess over the bound in theta_z the tilts' doing? Perfect synthetic spots (no
+    detector), one calibration draw each; the same observations refitted with camera 2's tilt
+    (rotation about camera 1's x and y) held at the truth, everything else free.
+
+    Returns, per angle, the RMS rotation errors (deg) of the free and the tilt-known fit and
+    the bound.
+    """
+    cam1 = inspect_camera("cam1")
+    rng = np.random.default_rng(seed)
+    plane = Plane([0.0, 0.0, 1.0], 1900.0)
+    rows = []
+    for t_deg in (0.0, 40.0):
+        truth = Pose.from_rt(Rotation.from_euler("z", t_deg, degrees=True).as_matrix(), (0.0, -35.0, 1500.0),
+                             "cam1", "cam2")
+        free_err, known_err, failed = [], [], 0
+        for _ in range(draws):
+            s1, _ = synthetic_spots(cam1, rigs["true1"], plane, sigma_px, rng, rigs["true2"], truth)
+            r1 = perturb_rig(rigs["true1"], *CALIBRATION_RESIDUAL, rng, declare=True)
+            r2 = perturb_rig(rigs["true2"], *CALIBRATION_RESIDUAL, rng, declare=True)
+            try:
+                ov = estimate_objective(cam1, r1, r2, s1)
+            except EstimationError:
+                failed += 1
+                continue
+            free_err.append(np.degrees(pose_error(ov.cam1_from_cam2, truth)[1]))
+            groups = []
+            for rig in (r1, r2):
+                sp = [s for s in ov.spots if s.camera == "cam1" and s.beam in rig.names]
+                groups.append((np.array([rig.names.index(s.beam) for s in sp]), np.array([[s.u, s.v] for s in sp]),
+                               np.array([s.sigma_px for s in sp])))
+            obs = Observations(groups[0], groups[1])
+            obs = _inflate(obs, obs, ov.params, cam1, r1, r2, None)
+            x0 = params_from_pose(ov.plane, truth)
+            x0[6:9] = ov.params[6:9]
+            free = np.ones(9, bool)
+            free[3:6] = False  # the rotation at the truth: its z part is then refitted below
+            x1 = batch_lm(_model(cam1, r1, r2, obs), x0[None], free=free, max_iter=100, lam0=1e-6).x[0]
+            free[5] = True
+            x2 = batch_lm(_model(cam1, r1, r2, obs), x1[None], free=free, max_iter=100, tol=1e-10, atol=1e-5,
+                          lam0=1e-6).x[0]
+            known_err.append(np.degrees(pose_error(pose_from_params(x2), truth)[1]))
+        b = objective_crb(cam1, rigs["bound1"], rigs["bound2"], plane, truth, sigma_px)
+        rms = lambda e: np.sqrt(np.mean(np.square(e), axis=0)).tolist() if e else None  # noqa: E731
+        rows.append({"theta_z_deg": t_deg, "runs": len(free_err), "failed": failed, "sigma_px": sigma_px,
+                     "free_rms_deg": rms(free_err), "tilt_known_rms_deg": rms(known_err),
+                     "bound_deg": np.degrees(b.rotation_std_rad).tolist()})
+    return rows
 
 
 def _stats(values: list[float | None]) -> dict[str, Any]:
@@ -275,6 +329,14 @@ def markdown(result: dict[str, Any]) -> str:
         lines.append(f"| {r['experiment']} | {r['quantity']} ({r['unit']}) | {_f(r['published_max'])} | "
                      f"{cell('paper')} | {cell('ml')} | {cell('fused') if 'fused' in r else 'n/a'} | {crb} | "
                      f"{crbn} | {_f(ratio)} |")
+    if result.get("tilt_oracle"):
+        lines += ["", "Camera 1 alone, camera 2 parallel to the wall (perfect synthetic spots, one calibration draw "
+                  "each): RMS rotation error about z, deg", "",
+                  "| theta_z | runs (failed) | tilt fitted (ml) | tilt held at the truth | bound |", "|---|---|---|---|---|"]
+        for o in result["tilt_oracle"]:
+            f_, k_, b_ = (o["free_rms_deg"] or [None] * 3), (o["tilt_known_rms_deg"] or [None] * 3), o["bound_deg"]
+            lines.append(f"| {o['theta_z_deg']:g} deg | {o['runs']} ({o['failed']}) | {_f(f_[2])} | {_f(k_[2])} | "
+                         f"{_f(b_[2])} |")
     return "\n".join(lines)
 
 
