@@ -332,7 +332,8 @@ def markdown(result: dict[str, Any]) -> str:
     if result.get("tilt_oracle"):
         lines += ["", "Camera 1 alone, camera 2 parallel to the wall (perfect synthetic spots, one calibration draw "
                   "each): RMS rotation error about z, deg", "",
-                  "| theta_z | runs (failed) | tilt fitted (ml) | tilt held at the truth | bound |", "|---|---|---|---|---|"]
+                  "| theta_z | runs (failed) | tilt fitted (ml) | tilt held at the truth | bound |",
+                  "|---|---|---|---|---|"]
         for o in result["tilt_oracle"]:
             f_, k_, b_ = (o["free_rms_deg"] or [None] * 3), (o["tilt_known_rms_deg"] or [None] * 3), o["bound_deg"]
             lines.append(f"| {o['theta_z_deg']:g} deg | {o['runs']} ({o['failed']}) | {_f(f_[2])} | {_f(k_[2])} | "
