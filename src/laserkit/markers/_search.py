@@ -216,7 +216,7 @@ def _refine_poses(P: NDArray, o: NDArray, b: NDArray, R0: NDArray, n: NDArray, d
     active = np.isfinite(cost)
     h = 1e-6
     steps = rodrigues(h * np.eye(3))  # (3, 3, 3): small rotations about each axis
-    for _ in range(iters):
+    for it in range(iters):
         idx = np.flatnonzero(active)
         if idx.size == 0:
             break
@@ -245,6 +245,13 @@ def _refine_poses(P: NDArray, o: NDArray, b: NDArray, R0: NDArray, n: NDArray, d
         # under 1e-6 relative; or it keeps being rejected.
         done[bi[(gain < 1e-4) | (gain < 1e-6 * cost[bi])]] = True
         done[wi[lam[wi] > 1e8]] = True
+        # Starts far worse than the best after a few steps, or settled (under 0.1 % per step)
+        # in a basin much worse than it, are wrong assignments or other minima: the caller
+        # drops them anyway, and they would take most of the iterations.
+        best = float(np.min(cost))
+        if it >= 2:
+            done |= cost > 1e3 * best + 100.0
+        done[bi[(gain < 1e-3 * cost[bi]) & (cost[bi] > 100.0 * best + 1.0)]] = True
         active &= ~done
     return R, T, cost
 
