@@ -8,11 +8,42 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from laserkit.laser.colour import _CH, LASER_RGB, _LazyContrast, colour_excess
+from laserkit.laser.colour import _CH, LASER_RGB, _LazyContrast, _LazyExcess, colour_excess
 
 
-def _noise_sigma(excess: NDArray) -> float:
+def _level_median(counts: NDArray[np.int64], values: NDArray) -> NDArray:
+    """``np.median`` of samples given by their counts per level, for each row (group).
+
+    ``values`` (rows, levels) are the levels' sample values in ascending order along each row
+    (the dtype of the samples). The two middle order statistics come from the cumulative
+    counts and are averaged in that dtype as ``np.median`` does, so the result is the same
+    to the bit. Used for integer images, whose neighbour differences take a few thousand
+    values: a count per value costs O(n) instead of the two partitions of each median.
+    """
+    n = counts.sum(axis=1)
+    cum = np.cumsum(counts, axis=1)
+    k = n // 2
+    rows = np.arange(counts.shape[0])
+    hi = values[rows, np.argmax(cum > k[:, None], axis=1)]
+    lo = values[rows, np.argmax(cum > (k - 1)[:, None], axis=1)]
+    # np.median of an even count: the mean of the two middle values, (lo + hi) / 2.
+    mean2 = np.true_divide(lo + hi, np.intp(2), dtype=np.float64).astype(values.dtype)
+    return np.where(n % 2 == 1, hi, mean2)
+
+
+def _level_mad(counts: NDArray[np.int64], values: NDArray) -> NDArray:
+    """``np.median(np.abs(x - np.median(x)))`` per row of samples given by their counts per
+    level (:func:`_level_median`)."""
+    med = _level_median(counts, values)
+    dev = np.abs(values - med[:, None])
+    order = np.argsort(dev, axis=1, kind="stable")
+    return _level_median(np.take_along_axis(counts, order, axis=1), np.take_along_axis(dev, order, axis=1))
+
+
+def _noise_sigma(excess: NDArray | _LazyExcess) -> float:
     """Robust noise standard deviation of a (mostly background) map, from a strided subset."""
+    if isinstance(excess, _LazyExcess) and excess.img.dtype == np.uint8:
+        return _noise_sigmas(excess.img, (excess.color,))[excess.color]
     H, W = excess.shape[:2]
     step = max(1, int(np.sqrt(H * W / 40_000)))
     sub = np.asarray(excess[0:H:step, 0:W:step], np.float32)
@@ -20,6 +51,30 @@ def _noise_sigma(excess: NDArray) -> float:
     d = (sub[:, 1:] - sub[:, :-1]).ravel()
     mad = float(np.median(np.abs(d - np.median(d))))
     return max(mad / 0.6745 / np.sqrt(2.0), 0.3)
+
+
+def _noise_sigmas(img: NDArray[np.uint8], colors: tuple[str, ...] | list[str]) -> dict[str, float]:
+    """:func:`_noise_sigma` of the colour excess of a uint8 image for each colour, from one
+    strided subsample (its gather from the full frame is the costly part) and counts of the
+    differences' levels (:func:`_level_median`): the same figures to the bit."""
+    H, W = img.shape[:2]
+    step = max(1, int(np.sqrt(H * W / 40_000)))
+    if len(range(0, W, step)) < 2:  # no neighbours: the float path's answer (NaN)
+        return {c: _noise_sigma(colour_excess(img, c)) for c in colors}
+    sub = [np.ascontiguousarray(img[0:H:step, 0:W:step, k]).astype(np.int16) for k in range(3)]
+    out = {}
+    for color in colors:
+        c = _CH[color]
+        o = [k for k in range(3) if k != c]
+        # Twice the colour excess: an integer, and its neighbour differences too.
+        e2 = 2 * sub[c] - sub[o[0]] - sub[o[1]]
+        d2 = (e2[:, 1:] - e2[:, :-1]).ravel()
+        lo = int(d2.min())
+        counts = np.bincount(d2 - lo)
+        halves = (np.arange(lo, lo + counts.size) / 2.0).astype(np.float32)
+        mad = float(_level_mad(counts[None, :], halves[None, :])[0])
+        out[color] = max(mad / 0.6745 / np.sqrt(2.0), 0.3)
+    return out
 
 
 @dataclass(frozen=True)
@@ -37,30 +92,96 @@ class _NoiseModel:
 
 
 def _noise_model(img: NDArray, color: str) -> _NoiseModel:
-    """Fit ``sigma^2 = a + b B`` of the colour excess from a strided subsample (neighbour
-    differences, robust spread per brightness bin)."""
+    """Fit ``sigma^2 = a + b B`` of the colour excess of one colour (:func:`_noise_models`)."""
+    return _noise_models(img, (color,))[color]
+
+
+def _stable_order(x: NDArray[np.float32]) -> NDArray[np.intp]:
+    """``np.argsort(x, kind="stable")`` of a float32 array with no negative values (or -0.0).
+
+    Non-negative float32 values order like their bit patterns read as integers; each pattern
+    shifted up with the element's index below it makes every key distinct, so a plain integer
+    sort (SIMD) gives the stable order: about 7x faster than numpy's float timsort on 35 000
+    samples."""
+    n = x.size
+    shift = max(int(n).bit_length(), 1)
+    keys = (x.view(np.int32).astype(np.int64) << shift) | np.arange(n, dtype=np.int64)
+    keys.sort()
+    return (keys & ((1 << shift) - 1)).astype(np.intp)
+
+
+def _noise_models(img: NDArray, colors: tuple[str, ...] | list[str]) -> dict[str, _NoiseModel]:
+    """Fit ``sigma^2 = a + b B`` of the colour excess of each colour from one strided subsample
+    (neighbour differences, robust spread per brightness bin).
+
+    The subsample, its brightness and their sort into 12 equal-count bins (those of
+    ``np.array_split``: the first ``n % 12`` hold one sample more) are shared by the colours.
+    Each bin's MAD comes from counts of the differences' levels for uint8 images
+    (:func:`_level_median`), else from a median per group of equal-sized bins; either way the
+    same figures as a median per bin.
+    """
     H, W = img.shape[:2]
     step = max(1, int(np.sqrt(H * W / 30_000)))
-    sub = img[::step, ::step].astype(np.float32)
-    e = colour_excess(sub, color)
-    bright = sub.mean(axis=2)
-    d = (e[:, 1:] - e[:, :-1]).ravel() / np.sqrt(2.0)
-    bm = 0.5 * (bright[:, 1:] + bright[:, :-1]).ravel()
-    # Equal-count brightness bins from one sort; robust spread (MAD) per bin.
-    order = np.argsort(bm, kind="stable")
-    xs, vs = [], []
-    for chunk in np.array_split(order, 12):
-        if chunk.size < 50:
-            continue
-        dd = d[chunk]
-        mad = float(np.median(np.abs(dd - np.median(dd))))
-        xs.append(float(bm[chunk[chunk.size // 2]]))
-        vs.append((mad / 0.6745) ** 2)
-    if not xs:
+    integer = img.dtype == np.uint8
+    if integer:
+        # Twice the colour excess and the channel sum in int16: exact, and the float32
+        # brightness below comes out the same from the integer sum.
+        sub16 = [np.ascontiguousarray(img[::step, ::step, k]).astype(np.int16) for k in range(3)]
+        bright = (sub16[0] + sub16[1] + sub16[2]).astype(np.float32)
+    else:
+        sub = img[::step, ::step].astype(np.float32)
+        bright = sub[:, :, 0] + sub[:, :, 1]
+        bright += sub[:, :, 2]
+    # sub.mean(axis=2) to the bit (a float32 sum of the three channels in order, divided in
+    # float64 and rounded back) without numpy's slow reduction over a length-3 axis.
+    np.true_divide(bright, np.intp(3), out=bright, casting="unsafe")
+    bm = (0.5 * (bright[:, 1:] + bright[:, :-1])).ravel()
+    # Equal-count brightness bins from one sort.
+    order = _stable_order(bm) if img.dtype.kind == "u" else np.argsort(bm, kind="stable")
+    n = order.size
+    q, r = divmod(n, 12)
+    groups = [g for g in (order[:r * (q + 1)].reshape(r, q + 1), order[r * (q + 1):].reshape(12 - r, q))
+              if g.shape[0] and g.shape[1] >= 50]
+    xs = np.concatenate([bm[g[:, g.shape[1] // 2]] for g in groups]).astype(np.float64) if groups else np.empty(0)
+    out = {}
+    if integer and groups:
+        # Each sample's bin, for counts per (bin, level of the difference): the bins' MADs
+        # without two medians each (see _level_median).
+        chunk = np.empty(n, np.intp)
+        chunk[order] = np.repeat(np.arange(12), [q + (k < r) for k in range(12)])
+        keep = np.array([k for k in range(12) if q + (k < r) >= 50], np.intp)
+    for color in colors:
+        if not groups:
+            out[color] = _fit_noise_model(xs, np.empty(0))
+        elif integer:
+            c = _CH[color]
+            o = [k for k in range(3) if k != c]
+            e2 = 2 * sub16[c] - sub16[o[0]] - sub16[o[1]]
+            d2 = (e2[:, 1:] - e2[:, :-1]).ravel()
+            lo = int(d2.min())
+            nl = int(d2.max()) - lo + 1
+            counts = np.bincount(chunk * nl + (d2 - lo), minlength=12 * nl).reshape(12, nl)[keep]
+            # The differences / sqrt(2) in float64, as the float path divides them.
+            values = np.repeat((np.arange(lo, lo + nl) / 2.0 / np.sqrt(2.0))[None, :], keep.size, axis=0)
+            out[color] = _fit_noise_model(xs, (_level_mad(counts, values) / 0.6745) ** 2)
+        else:
+            e = colour_excess(sub, color)
+            d = (e[:, 1:] - e[:, :-1]).ravel() / np.sqrt(2.0)
+            vs_l = []
+            for g in groups:
+                dd = d[g]
+                mad = np.median(np.abs(dd - np.median(dd, axis=1, keepdims=True)), axis=1)
+                vs_l.append((mad / 0.6745) ** 2)
+            out[color] = _fit_noise_model(xs, np.concatenate(vs_l))
+    return out
+
+
+def _fit_noise_model(xs_a: NDArray[np.float64], vs_a: NDArray[np.float64]) -> _NoiseModel:
+    """``sigma^2 = a + b B`` through the bins' brightness ``xs_a`` and variance ``vs_a``."""
+    if not xs_a.size:
         return _NoiseModel(0.09, 0.0)
-    xs_a, vs_a = np.array(xs), np.array(vs)
     # A slope needs a real spread of brightness; over a few DN it is noise on noise.
-    if len(xs) >= 3 and np.ptp(xs_a) > 20.0:
+    if xs_a.size >= 3 and np.ptp(xs_a) > 20.0:
         b, a = np.polyfit(xs_a, vs_a, 1)
         b = max(float(b), 0.0)
         a = float(np.median(vs_a - b * xs_a))
