@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 import pytest
 
-from laserkit.laser import spots
+from laserkit.laser import excess_search
 from laserkit.laser.colour import LASER_RGB, _LazyExcess
 from laserkit.laser.spot_noise import _noise_models
 from laserkit.laser.spots import SpotParams, detect_spots
@@ -139,7 +139,7 @@ def reference_candidates(img, colors, noise_model, params):
 def detector_candidates(img, colors=COLORS, params=None):
     params = params or SpotParams()
     nm = _noise_models(img, colors)
-    got = spots._excess_candidates(img, colors, {c: _LazyExcess(img, c) for c in colors}, nm, params)
+    got = excess_search._excess_candidates(img, colors, {c: _LazyExcess(img, c) for c in colors}, nm, params)
     return [(c, int(v), int(u)) for c, v, u in got], nm
 
 
@@ -149,7 +149,7 @@ def test_binned_prescreen_finds_the_full_resolution_candidates(frames, name, mon
     img = frames[name]
     # Both colours take the binned path, not the whole-frame fallback.
     calls = []
-    monkeypatch.setattr(spots, "_fullres_peaks", lambda *a, **k: calls.append(a) or [])
+    monkeypatch.setattr(excess_search, "_fullres_peaks", lambda *a, **k: calls.append(a) or [])
     got, nm = detector_candidates(img)
     monkeypatch.undo()
     assert not calls
@@ -196,7 +196,7 @@ def test_full_resolution_path_matches_the_reference(shape, shading):
 def test_detections_equal_the_full_resolution_path_and_the_truth(frames, name, monkeypatch):
     img = frames[name]
     fast = detect_spots(img, COLORS)
-    monkeypatch.setattr(spots, "_BINNED_MIN_PX", 10**12)
+    monkeypatch.setattr(excess_search, "_BINNED_MIN_PX", 10**12)
     full = detect_spots(img, COLORS)
     assert fast == full
     # Every spot bright enough to stand well clear of the threshold is found where it is.
@@ -296,8 +296,8 @@ def test_cell_counts_at_full_resolution(frames, bright):
         above = reference_dmap(img, c) > thr
         want = above.reshape(hc, 4, wc, 4).sum(axis=(1, 3))[yx[:, 0], yx[:, 1]]
         t0 = reference_threshold(img, c, nm[c], False)
-        rule = spots._Rule(t0, 18.0, 9.0, nm[c], bright)
-        got = spots._cells_above(img, c, cells, rule)
+        rule = excess_search._Rule(t0, 18.0, 9.0, nm[c], bright)
+        got = excess_search._cells_above(img, c, cells, rule)
         assert np.array_equal(got, want), c
         assert want.sum() > 20  # the frame has pixels above threshold in these cells
 
@@ -336,10 +336,10 @@ def test_components_are_followed_beyond_the_flagged_cells():
     nm = _noise_models(img, ("green",))
     (want,) = [r[1:3] for r in reference_candidates(img, ("green",), nm, SpotParams()) if r[1] // 4 == 100]
     t0 = reference_threshold(img, "green", nm["green"], False)
-    rule = spots._Rule(t0, 18.0, 9.0, nm["green"])
-    ps = spots._Prescreen(img, {"green": spots._prescreen_cut(rule)})
+    rule = excess_search._Rule(t0, 18.0, 9.0, nm["green"])
+    ps = excess_search._Prescreen(img, {"green": excess_search._prescreen_cut(rule)})
     ps.flagged["green"][:] = 0
     ps.flagged["green"][100, 50] = 255
-    peaks = spots._binned_peaks(img, ps, "green", rule, check_count=False)
+    peaks = excess_search._binned_peaks(img, ps, "green", rule, check_count=False)
     assert [(v, u) for v, u, _ in peaks][-1:] == [want]
     assert len(peaks) == 1
