@@ -162,36 +162,35 @@ def batch_lm(model: BatchModel, X0: NDArray, sel: NDArray | None = None, *, max_
     free = np.ones(p, bool) if free is None else np.asarray(free, bool)
     fi = np.flatnonzero(free)
     steps = STEPS[fi]
-    r = model.residuals(X, sel)
+
+    def with_jacobian(X: NDArray, rows_sel: NDArray | None) -> tuple[NDArray, NDArray]:
+        """Residuals (n, M) at X (n, p) and their forward-difference Jacobian (n, M, f), from
+        one call of the model on the points and their perturbations together: the model's
+        per-call overhead, not its arithmetic, is what these small batches cost, so each trial
+        step is evaluated with the Jacobian it needs if it is accepted (one call per
+        iteration instead of two)."""
+        n_rows = X.shape[0]
+        Xp = np.repeat(X[:, None, :], len(fi) + 1, axis=1)
+        Xp[:, 1 + np.arange(len(fi)), fi] += steps
+        selp = None if rows_sel is None else np.repeat(rows_sel, len(fi) + 1)
+        rp = model.residuals(Xp.reshape(-1, p), selp).reshape(n_rows, len(fi) + 1, -1)
+        r0 = rp[:, 0]
+        with np.errstate(invalid="ignore"):
+            Jt = (rp[:, 1:] - r0[:, None, :]) / steps[None, :, None]
+        Jt = np.where(np.isfinite(Jt), Jt, 0.0)
+        return r0, np.transpose(Jt, (0, 2, 1))
+
+    r, J = with_jacobian(X, sel)  # J always belongs to the current X
     cost = np.where(np.all(np.isfinite(r), axis=1), np.einsum("sm,sm->s", r, r), np.inf)
     lam = np.full(S, float(lam0))
     nu = np.full(S, 2.0)
     rejects = np.zeros(S, int)
     active = np.isfinite(cost)
-    M = r.shape[1]
-    J = np.zeros((S, M, len(fi)))
-
-    def jacobian(X: NDArray, r: NDArray, rows_sel: NDArray | None) -> NDArray:
-        n_rows = X.shape[0]
-        Xp = np.repeat(X[:, None, :], len(fi), axis=1)
-        Xp[:, np.arange(len(fi)), fi] += steps
-        selp = None if rows_sel is None else np.repeat(rows_sel, len(fi))
-        rp = model.residuals(Xp.reshape(-1, p), selp).reshape(n_rows, len(fi), M)
-        with np.errstate(invalid="ignore"):
-            Jt = (rp - r[:, None, :]) / steps[None, :, None]
-        Jt = np.where(np.isfinite(Jt), Jt, 0.0)
-        return np.transpose(Jt, (0, 2, 1))
-
-    stale = np.ones(S, bool)  # Jacobian to (re)compute at the current point
     it = -1
     for it in range(max_iter):  # noqa: B007 - the count is reported
         if not active.any():
             break
         idx = np.flatnonzero(active)
-        need = idx[stale[idx]]
-        if need.size:
-            J[need] = jacobian(X[need], r[need], None if sel is None else sel[need])
-            stale[need] = False
         Ja, ra = J[idx], r[idx]
         A = np.einsum("smi,smj->sij", Ja, Ja)
         g = np.einsum("smi,sm->si", Ja, ra)
@@ -203,7 +202,7 @@ def batch_lm(model: BatchModel, X0: NDArray, sel: NDArray | None = None, *, max_
             dx = np.zeros_like(g)
         Xn = X[idx].copy()
         Xn[:, fi] += dx
-        rn = model.residuals(Xn, None if sel is None else sel[idx])
+        rn, Jn = with_jacobian(Xn, None if sel is None else sel[idx])
         with np.errstate(invalid="ignore", over="ignore"):
             cn = np.where(np.all(np.isfinite(rn), axis=1), np.einsum("sm,sm->s", rn, rn), np.inf)
         # Gain ratio of the actual to the predicted decrease (Nielsen's damping update).
@@ -214,8 +213,7 @@ def batch_lm(model: BatchModel, X0: NDArray, sel: NDArray | None = None, *, max_
         bi = idx[better]
         gain = cost[bi] - cn[better]
         rel = gain / np.maximum(cost[bi], 1e-300)
-        X[bi], r[bi], cost[bi] = Xn[better], rn[better], cn[better]
-        stale[bi] = True
+        X[bi], r[bi], cost[bi], J[bi] = Xn[better], rn[better], cn[better], Jn[better]
         rb = np.clip(rho[better], 0.0, 1.0)
         lam[bi] = np.maximum(lam[bi] * np.maximum(1.0 / 3.0, 1.0 - (2.0 * rb - 1.0) ** 3), 1e-12)
         nu[bi] = 2.0
@@ -236,6 +234,7 @@ def batch_lm(model: BatchModel, X0: NDArray, sel: NDArray | None = None, *, max_
         if stop is not None and it % 5 == 4:
             done |= stop(X, cost, J)
         active &= ~done
-    J = np.zeros((S, M, p))
-    J[:, :, fi] = jacobian(X, r, sel)
+    J_full = np.zeros((S, J.shape[1], p))
+    J_full[:, :, fi] = J
+    J = J_full
     return BatchLMResult(X, cost, J, r, it + 1 if max_iter else 0)

@@ -182,8 +182,8 @@ def _line_residuals(P: NDArray, o: NDArray, b: NDArray, R: NDArray, n: NDArray, 
     return r, T
 
 
-def _refine_poses(P: NDArray, o: NDArray, b: NDArray, R0: NDArray, n: NDArray, d: float, iters: int = 30
-                  ) -> tuple[NDArray, NDArray, NDArray]:
+def _refine_poses(P: NDArray, o: NDArray, b: NDArray, R0: NDArray, n: NDArray, d: float, iters: int = 30,
+                  best_known: float = np.inf) -> tuple[NDArray, NDArray, NDArray]:
     """Levenberg-Marquardt over the rotation alone of the points-to-lines cost, camera 2's
     position eliminated in closed form at every rotation (variable projection).
 
@@ -200,6 +200,9 @@ def _refine_poses(P: NDArray, o: NDArray, b: NDArray, R0: NDArray, n: NDArray, d
     o, b : ndarray, shape (K, 3)
     R0 : ndarray, shape (S, 3, 3)
         Starting rotations.
+    best_known : float
+        The best cost (mm^2) already found elsewhere (another reading of the spots): starts
+        far worse than it are dropped early, as those far worse than the best start here.
 
     Returns
     -------
@@ -248,7 +251,7 @@ def _refine_poses(P: NDArray, o: NDArray, b: NDArray, R0: NDArray, n: NDArray, d
         # Starts far worse than the best after a few steps, or settled (under 0.1 % per step)
         # in a basin much worse than it, are wrong assignments or other minima: the caller
         # drops them anyway, and they would take most of the iterations.
-        best = float(np.min(cost))
+        best = min(float(np.min(cost)), best_known)
         if it >= 2:
             done |= cost > 1e3 * best + 100.0
         done[bi[(gain < 1e-3 * cost[bi]) & (cost[bi] > 100.0 * best + 1.0)]] = True

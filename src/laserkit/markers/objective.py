@@ -208,9 +208,12 @@ def _representatives(cands: list[_Cand]) -> list[_Cand]:
 
 
 def _cam1_candidates(cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, sv: SubjectView, own: tuple,
-                     hyps: list[dict[int, int]], spots1: Sequence[Spot], floor: float, starts: int) -> list[_Cand]:
+                     hyps: list[dict[int, int]], spots1: Sequence[Spot], floor: float, starts: int,
+                     shared: dict[str, float]) -> list[_Cand]:
     """Candidates from camera 1's image alone: a rotation grid scores every assignment, the
-    survivors are optimised from distinct starts in one batch."""
+    survivors' starts are refined on the beams' lines and optimised in one batch.
+    ``shared["line_cost_mm2"]`` is the best lines' fit of earlier readings of camera 1's own
+    spots (updated here)."""
     plane = sv.plane
     n_grid = _canonical_grid(75.0, 12.5, 15.0).shape[0]
     groups: dict[tuple[int, ...], list[tuple[dict[int, int], tuple]]] = {}
@@ -257,7 +260,7 @@ def _cam1_candidates(cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, sv: Subjec
                 seed_h.append(h)
         o2, b2 = rig2.origins[beams], rig2.directions[beams]
         R_ref, T_ref, c_ref = _refine_poses(np.array([kept3[h][3] for h in seed_h]), o2, b2, np.array(seed_R),
-                                            plane.normal, plane.distance_mm)
+                                            plane.normal, plane.distance_mm, best_known=shared["line_cost_mm2"])
         # Starts that reached the same minimum are one start; minima whose lines fit far worse
         # than the best (beyond 100x, and beyond what spot noise could explain: 64 x the
         # spots' variance on the wall, at least 1 mm^2) are wrong assignments or dead ends.
@@ -268,7 +271,8 @@ def _cam1_candidates(cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, sv: Subjec
         finite = np.flatnonzero(np.isfinite(c_ref))
         if finite.size == 0:
             continue
-        c_best = float(c_ref[finite].min())
+        c_best = min(float(c_ref[finite].min()), shared["line_cost_mm2"])
+        shared["line_cost_mm2"] = c_best
         X0, sel = [], []
         taken: list[tuple[int, NDArray, NDArray]] = []
         for j in finite[np.argsort(c_ref[finite], kind="stable")]:
@@ -282,6 +286,8 @@ def _cam1_candidates(cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, sv: Subjec
             taken.append((h, R_ref[j], T_ref[j]))
             X0.append(np.concatenate([sv.params, Rotation.from_matrix(R_ref[j]).as_rotvec(), T_ref[j]]))
             sel.append(h)
+        if not X0:  # every minimum fits far worse than one already found
+            continue
         used = sorted(set(sel))
         remap = {h: k for k, h in enumerate(used)}
         kept3 = [kept3[h] for h in used]
@@ -424,10 +430,15 @@ def estimate_objective(
         raise ambiguity_error(views, spots1)
     results: list[ObjectiveView] = []
     errors: list[str] = []
-    for sv in views:
+    # The best fit of camera 2's beams' lines found so far, over the readings: a reading whose
+    # own spot is really camera 2's leaves camera 2's spots far off every line, and is not
+    # worth optimising in the image once a good reading is known (the best-fitting subject
+    # view is tried first).
+    shared = {"line_cost_mm2": np.inf}
+    for sv in sorted(views, key=lambda v: v.chi2):
         try:
             results.append(_objective_from_subject(cam1, rig1, rig2, spots1, sv, method, cam2, spots2, gate_px,
-                                                   sigma_floor_px, min_beams, starts_per_hypothesis))
+                                                   sigma_floor_px, min_beams, starts_per_hypothesis, shared))
         except EstimationError as exc:
             if len(views) == 1:
                 raise
@@ -447,7 +458,7 @@ def estimate_objective(
 def _objective_from_subject(cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, spots1: Sequence[Spot],
                             sv: SubjectView, method: str, cam2: CameraModel | None, spots2: Sequence[Spot] | None,
                             gate_px: float, sigma_floor_px: float, min_beams: int | None,
-                            starts_per_hypothesis: int) -> ObjectiveView:
+                            starts_per_hypothesis: int, shared: dict[str, float] | None = None) -> ObjectiveView:
     """The objective view given camera 1's reading of its own spots."""
     used = {(s.u, s.v) for s in sv.spots}
     free = [k for k, s in enumerate(spots1) if (s.u, s.v) not in used]
@@ -466,7 +477,8 @@ def _objective_from_subject(cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, spo
     if fused:
         cands = _fused_candidates(cam1, rig1, rig2, sv, own, hyps, spots1, cam2, spots2, sigma_floor_px, gate_px)
     if not cands:
-        cands = _cam1_candidates(cam1, rig1, rig2, sv, own, hyps, spots1, sigma_floor_px, starts_per_hypothesis)
+        cands = _cam1_candidates(cam1, rig1, rig2, sv, own, hyps, spots1, sigma_floor_px, starts_per_hypothesis,
+                                 shared if shared is not None else {"line_cost_mm2": np.inf})
         if fused and cands:
             cands = [_Cand(c.chi2, c.assignment, c.x, c.J, _observations(own, c.assignment, spots1, sigma_floor_px,
                                                                         cam2, rig1, rig2, spots2, c.x, gate_px))
