@@ -12,6 +12,7 @@ from collections.abc import Callable
 from typing import Any
 
 import numpy as np
+from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from laserkit.bench._timing import cpu_median, one_core
@@ -81,9 +82,53 @@ def run(quick: bool = False, progress: Callable[[int, int], None] | None = None)
         rows.append({"task": "objective view (ml, fused), correspondence included", "cpu_ms": 1e3 * t_fus})
         rows.append({"task": "detection + objective (alone), 2592x1944 frame", "cpu_ms": 1e3 * (t_det + t_obj),
                      "target_ms": 50.0})
+        # One frame's search is one case: the number of assignments, starts and basins (and
+        # hence the time) depends on where camera 2 is. Every geometry of bench markers'
+        # objective experiments, synthetic spots (0.05 px), three calibration draws each.
+        times = _objective_times(cam, 1 if quick else 3)
+        rows.append({"task": f"objective view (ml, camera 1 alone), {len(times)} solves over the published "
+                             "geometries: median", "cpu_ms": float(np.median(times)),
+                     "max_ms": float(np.max(times))})
+        rows.append({"task": f"the same: 90th percentile (max {np.max(times):.0f} ms)",
+                     "cpu_ms": float(np.percentile(times, 90))})
+        rows.append({"task": "detection + objective (alone), median over the geometries",
+                     "cpu_ms": 1e3 * t_det + float(np.median(times)), "target_ms": 50.0})
         if progress:
             progress(7, 7)
     return {"rows": rows, "machine": machine(), "quick": quick}
+
+
+def _objective_times(cam: Any, draws: int) -> NDArray[np.float64]:
+    """CPU ms of camera 1's objective view (correspondence included) for every camera-2 pose of
+    the published experiments (7 positions, 0-60 deg about each axis in 15 deg steps)."""
+    import time
+
+    from laserkit.bench.markers import POSITIONS, _rigs
+    from laserkit.errors import EstimationError
+    from laserkit.geometry import Plane, Pose
+    from laserkit.markers.objective import estimate_objective
+    from laserkit.markers.simulate import synthetic_spots
+
+    rigs = _rigs(0)
+    rng = np.random.default_rng(1)
+    cases = [(Plane([0.0, 0.0, 1.0], 1800.0), Pose.from_rt(np.eye(3), p, "cam1", "cam2")) for p in POSITIONS]
+    for axis in range(3):
+        for t_deg in (0.0, 15.0, 30.0, 45.0, 60.0):
+            rot = np.zeros(3)
+            rot[axis] = t_deg
+            cases.append((Plane([0.0, 0.0, 1.0], 1900.0), Pose.from_rt(
+                Rotation.from_euler("xyz", rot, degrees=True).as_matrix(), (0.0, -35.0, 1500.0), "cam1", "cam2")))
+    out = []
+    for plane, truth in cases:
+        spots, _ = synthetic_spots(cam, rigs["true1"], plane, 0.05, rng, rigs["true2"], truth)
+        for k in range(draws):
+            t0 = time.process_time()
+            try:
+                estimate_objective(cam, rigs["cal1"][k], rigs["cal2"][k], spots)
+            except EstimationError:
+                pass  # ambiguous or too few spots: the time is still spent
+            out.append(1e3 * (time.process_time() - t0))
+    return np.array(out)
 
 
 def markdown(result: dict[str, Any]) -> str:
