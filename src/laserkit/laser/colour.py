@@ -15,6 +15,13 @@ COLOURS = ("red", "green")
 _CH = {"red": 0, "green": 1}
 
 
+def _channels(color: str) -> tuple[int, int, int]:
+    """The laser colour's channel and the other two (RGB indices)."""
+    c = _CH[color]
+    o1, o2 = (k for k in range(3) if k != c)
+    return c, o1, o2
+
+
 def _check_rgb(image: NDArray) -> NDArray:
     img = np.asarray(image)
     if img.ndim != 3 or img.shape[2] != 3:
@@ -29,10 +36,9 @@ def colour_excess(image: NDArray, color: str) -> NDArray[np.float32]:
     if color not in _CH:
         raise InputError(f"unknown laser colour {color!r}; expected one of {COLOURS}")
     img = _check_rgb(image)
-    c = _CH[color]
-    o = [k for k in range(3) if k != c]
+    c, o1, o2 = _channels(color)
     f = img.astype(np.float32, copy=False)
-    return f[:, :, c] - 0.5 * (f[:, :, o[0]] + f[:, :, o[1]])
+    return f[:, :, c] - 0.5 * (f[:, :, o1] + f[:, :, o2])
 
 
 def excess_weights(color: str) -> NDArray[np.float64]:

@@ -16,7 +16,7 @@ from typing import TYPE_CHECKING, NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-from laserkit.laser.colour import _CH, _LazyExcess
+from laserkit.laser.colour import _channels, _LazyExcess
 from laserkit.laser.spot_noise import _NoiseModel
 
 if TYPE_CHECKING:
@@ -28,11 +28,17 @@ def _detection_map(channels: list[NDArray], color: str) -> NDArray[np.int16]:
     1.5x the SNR of single pixels), computed with OpenCV's SIMD kernels (fast on 5 Mpx)."""
     import cv2
 
-    c = _CH[color]
-    o = [k for k in range(3) if k != c]
-    e16 = cv2.subtract(channels[c], cv2.addWeighted(channels[o[0]], 0.5, channels[o[1]], 0.5, 0.0), dtype=cv2.CV_16S)
     # Unnormalised 3x3 sums (at most 9 * 255 in magnitude) stay in int16: no float pass.
-    return cv2.boxFilter(e16, cv2.CV_16S, (3, 3), normalize=False)
+    return cv2.boxFilter(_excess16_of(channels, color), cv2.CV_16S, (3, 3), normalize=False)
+
+
+def _excess16_of(channels: list[NDArray] | tuple[NDArray, ...], color: str) -> NDArray[np.int16]:
+    """The colour excess ``C - (O1 + O2) / 2`` of uint8 channels, the half rounded to the
+    nearest even integer by OpenCV, int16."""
+    import cv2
+
+    c, o1, o2 = _channels(color)
+    return cv2.subtract(channels[c], cv2.addWeighted(channels[o1], 0.5, channels[o2], 0.5, 0.0), dtype=cv2.CV_16S)
 
 
 def _candidates(dmap: NDArray, above: NDArray[np.bool_], pool: int) -> list[tuple[int, int]]:
@@ -116,14 +122,10 @@ def _fullres_peaks(img: NDArray, channels: list[NDArray] | None, excess: NDArray
 
 
 def _excess16(img: NDArray[np.uint8], color: str) -> NDArray:
-    """The colour excess of a uint8 RGB image (or block) as :func:`_detection_map` computes it:
-    ``C - (O1 + O2) / 2`` with the half rounded to the nearest even integer by OpenCV, int16."""
+    """The colour excess of a uint8 RGB image (or block) as :func:`_detection_map` computes it."""
     import cv2
 
-    ch = cv2.split(np.ascontiguousarray(img))
-    c = _CH[color]
-    o = [k for k in range(3) if k != c]
-    return cv2.subtract(ch[c], cv2.addWeighted(ch[o[0]], 0.5, ch[o[1]], 0.5, 0.0), dtype=cv2.CV_16S)
+    return _excess16_of(cv2.split(np.ascontiguousarray(img)), color)
 
 
 def _block_above(img: NDArray[np.uint8], color: str, rule: _Rule, y0: int, y1: int, x0: int, x1: int
@@ -287,13 +289,12 @@ class _Prescreen:
                 cv2.min(grey[:rb], chs[2], dst=grey[:rb])
                 cv2.erode(grey[:rb], np.ones((2, 2), np.uint8), dst=grey_lo[:rb], anchor=(0, 0))
             for color, cut in cuts.items():
-                c = _CH[color]
-                o = [k for k in range(3) if k != c]
+                c, o1, o2 = _channels(color)
                 e, s_ = e2[:rb], s2[:rb]
                 # Twice the binned excess, 2C - O1 - O2, in int16: no second rounding of
                 # (O1 + O2) / 2.
                 cv2.add(chs[c], chs[c], dst=e, dtype=cv2.CV_16S)
-                cv2.add(chs[o[0]], chs[o[1]], dst=s_, dtype=cv2.CV_16S)
+                cv2.add(chs[o1], chs[o2], dst=s_, dtype=cv2.CV_16S)
                 cv2.subtract(e, s_, dst=e)
                 # 2x2 sums of the binned map = 4x4 sums of the full-resolution one / 4, at
                 # stride 2 (the window at (y, x) covers full-resolution rows 2y..2y+3 and

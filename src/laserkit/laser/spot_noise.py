@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from laserkit.laser.colour import _CH, LASER_RGB, _LazyContrast, _LazyExcess, colour_excess
+from laserkit.laser.colour import _CH, LASER_RGB, _channels, _LazyContrast, _LazyExcess, colour_excess
 
 
 def _level_median(counts: NDArray[np.int64], values: NDArray) -> NDArray:
@@ -41,9 +41,8 @@ def _level_mad(counts: NDArray[np.int64], values: NDArray) -> NDArray:
 
 
 def _noise_sigma(excess: NDArray | _LazyExcess) -> float:
-    """Robust noise standard deviation of a (mostly background) map, from a strided subset."""
-    if isinstance(excess, _LazyExcess) and excess.img.dtype == np.uint8:
-        return _noise_sigmas(excess.img, (excess.color,))[excess.color]
+    """Robust noise standard deviation of a (mostly background) map, from a strided subset
+    (:func:`_noise_sigmas`: the same figures for uint8 images, several colours at once)."""
     H, W = excess.shape[:2]
     step = max(1, int(np.sqrt(H * W / 40_000)))
     sub = np.asarray(excess[0:H:step, 0:W:step], np.float32)
@@ -61,20 +60,29 @@ def _noise_sigmas(img: NDArray[np.uint8], colors: tuple[str, ...] | list[str]) -
     step = max(1, int(np.sqrt(H * W / 40_000)))
     if len(range(0, W, step)) < 2:  # no neighbours: the float path's answer (NaN)
         return {c: _noise_sigma(colour_excess(img, c)) for c in colors}
-    sub = [np.ascontiguousarray(img[0:H:step, 0:W:step, k]).astype(np.int16) for k in range(3)]
+    sub = _int16_channels(img, step)
     out = {}
     for color in colors:
-        c = _CH[color]
-        o = [k for k in range(3) if k != c]
-        # Twice the colour excess: an integer, and its neighbour differences too.
-        e2 = 2 * sub[c] - sub[o[0]] - sub[o[1]]
-        d2 = (e2[:, 1:] - e2[:, :-1]).ravel()
+        d2 = _twice_excess_steps(sub, color)
         lo = int(d2.min())
         counts = np.bincount(d2 - lo)
         halves = (np.arange(lo, lo + counts.size) / 2.0).astype(np.float32)
         mad = float(_level_mad(counts[None, :], halves[None, :])[0])
         out[color] = max(mad / 0.6745 / np.sqrt(2.0), 0.3)
     return out
+
+
+def _int16_channels(img: NDArray[np.uint8], step: int) -> list[NDArray[np.int16]]:
+    """The three channels of a strided subsample (every ``step``-th row and column), int16."""
+    return [np.ascontiguousarray(img[::step, ::step, k]).astype(np.int16) for k in range(3)]
+
+
+def _twice_excess_steps(sub16: list[NDArray[np.int16]], color: str) -> NDArray[np.int16]:
+    """Neighbour differences along rows (flattened) of twice the colour excess, 2C - O1 - O2,
+    of int16 channels: integers, so their medians can come from counts per level."""
+    c, o1, o2 = _channels(color)
+    e2 = 2 * sub16[c] - sub16[o1] - sub16[o2]
+    return (e2[:, 1:] - e2[:, :-1]).ravel()
 
 
 @dataclass(frozen=True)
@@ -126,7 +134,7 @@ def _noise_models(img: NDArray, colors: tuple[str, ...] | list[str]) -> dict[str
     if integer:
         # Twice the colour excess and the channel sum in int16: exact, and the float32
         # brightness below comes out the same from the integer sum.
-        sub16 = [np.ascontiguousarray(img[::step, ::step, k]).astype(np.int16) for k in range(3)]
+        sub16 = _int16_channels(img, step)
         bright = (sub16[0] + sub16[1] + sub16[2]).astype(np.float32)
     else:
         sub = img[::step, ::step].astype(np.float32)
@@ -154,10 +162,7 @@ def _noise_models(img: NDArray, colors: tuple[str, ...] | list[str]) -> dict[str
         if not groups:
             out[color] = _fit_noise_model(xs, np.empty(0))
         elif integer:
-            c = _CH[color]
-            o = [k for k in range(3) if k != c]
-            e2 = 2 * sub16[c] - sub16[o[0]] - sub16[o[1]]
-            d2 = (e2[:, 1:] - e2[:, :-1]).ravel()
+            d2 = _twice_excess_steps(sub16, color)
             lo = int(d2.min())
             nl = int(d2.max()) - lo + 1
             counts = np.bincount(chunk * nl + (d2 - lo), minlength=12 * nl).reshape(12, nl)[keep]
