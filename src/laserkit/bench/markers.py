@@ -146,6 +146,25 @@ def _objective_point(rigs: dict, plane: Plane, truth: Pose, seed: int) -> dict[s
     return row
 
 
+def objective_geometries(positions: list[tuple[float, float, float]], tilts: list[float]
+                         ) -> list[tuple[str, Any, Plane, Pose, int]]:
+    """The published objective experiments: (experiment, swept value, wall, ``cam1_from_cam2``,
+    render seed) for camera 2 at each position (wall at 1800 mm), and turned by each tilt about
+    each axis at (0, -35, 1500) mm (wall at 1900 mm)."""
+    out: list[tuple[str, Any, Plane, Pose, int]] = []
+    for k, pos in enumerate(positions):
+        out.append(("objective_position", list(pos), Plane([0.0, 0.0, 1.0], 1800.0),
+                    Pose.from_rt(np.eye(3), pos, "cam1", "cam2"), 100 + k))
+    for axis, label in enumerate(("objective_theta_x", "objective_theta_y", "objective_theta_z")):
+        for t in tilts:
+            rot = np.zeros(3)
+            rot[axis] = t
+            truth = Pose.from_rt(Rotation.from_euler("xyz", rot, degrees=True).as_matrix(), (0.0, -35.0, 1500.0),
+                                 "cam1", "cam2")
+            out.append((label, t, Plane([0.0, 0.0, 1.0], 1900.0), truth, 200 + axis * 20 + int(t)))
+    return out
+
+
 def run(quick: bool = False, progress: Callable[[int, int], None] | None = None, seed: int = 0) -> dict[str, Any]:
     """Run all experiments; ``quick`` uses a few points of each sweep (for tests)."""
     rigs = _rigs(seed)
@@ -160,18 +179,8 @@ def run(quick: bool = False, progress: Callable[[int, int], None] | None = None,
         jobs.append(("subject_theta_x", a, lambda a=a: _subject_point(rigs, _wall(a, 0, 300.0), 111 + int(a))))
         jobs.append(("subject_theta_y", a, lambda a=a: _subject_point(rigs, _wall(0, a, 300.0), 131 + int(a))))
         jobs.append(("subject_both", a, lambda a=a: _subject_point(rigs, _wall(a, a, 300.0), 151 + int(a))))
-    for k, pos in enumerate(positions):
-        truth = Pose.from_rt(np.eye(3), pos, "cam1", "cam2")
-        jobs.append(("objective_position", list(pos), lambda t=truth, k=k: _objective_point(
-            rigs, Plane([0.0, 0.0, 1.0], 1800.0), t, 100 + k)))
-    for axis, label in enumerate(("objective_theta_x", "objective_theta_y", "objective_theta_z")):
-        for t in tilts:
-            rot = np.zeros(3)
-            rot[axis] = t
-            truth = Pose.from_rt(Rotation.from_euler("xyz", rot, degrees=True).as_matrix(), (0.0, -35.0, 1500.0),
-                                 "cam1", "cam2")
-            jobs.append((label, t, lambda tr=truth, s=200 + axis * 20 + int(t): _objective_point(
-                rigs, Plane([0.0, 0.0, 1.0], 1900.0), tr, s)))
+    for name, x, plane, truth, seed in objective_geometries(positions, tilts):
+        jobs.append((name, x, lambda p=plane, t=truth, s=seed: _objective_point(rigs, p, t, s)))
     results: dict[str, list[dict[str, Any]]] = {}
     for i, (name, x, job) in enumerate(jobs):
         row = job()

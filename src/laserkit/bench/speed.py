@@ -103,21 +103,14 @@ def _objective_times(cam: Any, draws: int) -> NDArray[np.float64]:
     the published experiments (7 positions, 0-60 deg about each axis in 15 deg steps)."""
     import time
 
-    from laserkit.bench.markers import POSITIONS, _rigs
+    from laserkit.bench.markers import POSITIONS, _rigs, objective_geometries
     from laserkit.errors import EstimationError
-    from laserkit.geometry import Plane, Pose
     from laserkit.markers.objective import estimate_objective
     from laserkit.markers.simulate import synthetic_spots
 
     rigs = _rigs(0)
     rng = np.random.default_rng(1)
-    cases = [(Plane([0.0, 0.0, 1.0], 1800.0), Pose.from_rt(np.eye(3), p, "cam1", "cam2")) for p in POSITIONS]
-    for axis in range(3):
-        for t_deg in (0.0, 15.0, 30.0, 45.0, 60.0):
-            rot = np.zeros(3)
-            rot[axis] = t_deg
-            cases.append((Plane([0.0, 0.0, 1.0], 1900.0), Pose.from_rt(
-                Rotation.from_euler("xyz", rot, degrees=True).as_matrix(), (0.0, -35.0, 1500.0), "cam1", "cam2")))
+    cases = [(plane, truth) for _, _, plane, truth, _ in objective_geometries(POSITIONS, [0.0, 15.0, 30.0, 45.0, 60.0])]
     out = []
     for plane, truth in cases:
         spots, _ = synthetic_spots(cam, rigs["true1"], plane, 0.05, rng, rigs["true2"], truth)

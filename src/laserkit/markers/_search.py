@@ -13,7 +13,7 @@ from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
 from laserkit.errors import EstimationError
-from laserkit.geometry import Plane
+from laserkit.geometry import Plane, rodrigues
 from laserkit.laser.spots import Spot
 from laserkit.markers.rig import BeamRig
 
@@ -53,11 +53,12 @@ class _GridTables:
     every rotation: it depends on the beams alone, so it is computed once per rig and reused
     for every frame and assignment (the wall's own rotation is applied to the points instead).
 
-    Arrays (G rotations, K beams): ``m`` beam directions and ``Ro`` rotated origins (G, K, 3);
-    ``MMt`` the stacked ``m_k m_k^T`` as (G * 3, K * 3) and ``MMf`` as (G, 9 K); ``QRo`` the
-    origins' part across the beams (G, K, 3) and ``QRo_sum`` (G, 3, 1); ``RoQRo`` (G,);
-    ``Ainv`` (G, 3, 3); ``valid`` (G,) bool: every beam towards the wall and the system regular;
-    ``ahead`` (G,): how far beyond the beams' origins the wall must lie (mm, >= 0).
+    Arrays (G rotations, K beams; ``m_k = R b_k``, ``Ro_k = R o_k``, ``Q_k = I - m_k m_k^T``):
+    ``MMt`` the stacked ``m_k m_k^T`` as (G * 3, K * 3) and ``MMf`` as (G, 9 K); ``QRo_flat``
+    the ``Q_k Ro_k`` as (G, 3 K) and ``QRo_sum`` their sum (G, 3, 1); ``RoQRo`` the sum of
+    ``Ro_k . Q_k Ro_k`` (G,); ``Ainv`` the inverse of ``sum_k Q_k`` (G, 3, 3); ``valid`` (G,)
+    bool: every beam towards the wall and the system regular; ``ahead`` (G,): how far beyond
+    the beams' origins the wall must lie (mm, >= 0); ``grid`` the rotations (G, 3, 3).
     """
 
     def __init__(self, o: NDArray, b: NDArray, grid: NDArray) -> None:
@@ -67,10 +68,10 @@ class _GridTables:
         Ro = np.ascontiguousarray((gf @ o.T).reshape(G, 3, K).transpose(0, 2, 1))
         MM = m[..., :, None] * m[..., None, :]
         Ainv, det = _inv3_sym(K * np.eye(3)[None] - MM.sum(axis=1))  # (sum_k Q_k)^-1
-        self.QRo = Ro - m * np.einsum("gki,gki->gk", m, Ro)[..., None]
-        self.QRo_sum = self.QRo.sum(axis=1)[..., None]
-        self.QRo_flat = self.QRo.reshape(G, K * 3)
-        self.RoQRo = np.einsum("gki,gki->g", Ro, self.QRo)
+        QRo = Ro - m * np.einsum("gki,gki->gk", m, Ro)[..., None]
+        self.QRo_sum = QRo.sum(axis=1)[..., None]
+        self.QRo_flat = QRo.reshape(G, K * 3)
+        self.RoQRo = np.einsum("gki,gki->g", Ro, QRo)
         self.MMt = np.ascontiguousarray(MM.transpose(0, 2, 1, 3).reshape(G * 3, K * 3))
         self.MMf = MM.reshape(G, K * 9)
         self.Ainv = Ainv
@@ -129,6 +130,10 @@ def _grid_poses(P: NDArray, o: NDArray, b: NDArray, n: NDArray, d: float, keep: 
     grid poses, best first (an invalid pose costs inf).
     """
     tab = _grid_tables(np.ascontiguousarray(o, np.float64).tobytes(), np.ascontiguousarray(b, np.float64).tobytes())
+    chunk = max(1, int(2e6 // (tab.grid.shape[0] * 3)))  # assignments per pass: bounds the (G, 3, H) arrays
+    if P.shape[0] > chunk:
+        parts = [_grid_poses(P[c0:c0 + chunk], o, b, n, d, keep) for c0 in range(0, P.shape[0], chunk)]
+        return tuple(np.concatenate([part[i] for part in parts]) for i in range(3))  # type: ignore[return-value]
     grid = tab.grid
     H, K = P.shape[:2]
     G = grid.shape[0]
@@ -208,8 +213,6 @@ def _refine_poses(P: NDArray, o: NDArray, b: NDArray, R0: NDArray, n: NDArray, d
     -------
     R (S, 3, 3), T (S, 3), cost (S,) mm^2.
     """
-    from laserkit.geometry import rodrigues
-
     S = R0.shape[0]
     R = np.array(R0, float)
     r, T = _line_residuals(P, o, b, R, n, d)
@@ -300,13 +303,17 @@ def _hypotheses(rig2: BeamRig, spots: Sequence[Spot], free: list[int], min_beams
     return out
 
 
+def _angle_deg(R1: NDArray, R2: NDArray) -> float:
+    """Angle (deg) of the rotation between two rotation matrices."""
+    return float(np.degrees(np.arccos(np.clip((np.trace(R1.T @ R2) - 1.0) / 2.0, -1.0, 1.0))))
+
+
 def _distinct(starts: list[tuple[NDArray, NDArray]], min_rot_deg: float = 15.0, min_shift_mm: float = 100.0,
               limit: int = 6) -> list[tuple[NDArray, NDArray]]:
     """The best grid poses that differ from each other (rotation or position): one start per basin."""
     out: list[tuple[NDArray, NDArray]] = []
     for R, T in starts:
-        if all(np.degrees(np.arccos(np.clip((np.trace(R.T @ R2) - 1) / 2, -1, 1))) > min_rot_deg
-               or np.linalg.norm(T - T2) > min_shift_mm for R2, T2 in out):
+        if all(_angle_deg(R, R2) > min_rot_deg or np.linalg.norm(T - T2) > min_shift_mm for R2, T2 in out):
             out.append((R, T))
             if len(out) >= limit:
                 break

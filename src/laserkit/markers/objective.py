@@ -34,7 +34,7 @@ from laserkit.laser.spots import Spot
 from laserkit.markers._batch import BatchModel, batch_lm
 from laserkit.markers._search import (
     MAX_HYPOTHESES,
-    _canonical_grid,
+    _angle_deg,
     _distinct,
     _grid_poses,
     _hypotheses,
@@ -53,6 +53,7 @@ from laserkit.markers.objective_model import (
     _own_group,
     _Problem,
     _spot_group,
+    _spot_wall_points,
     joint_residuals,
     params_from_pose,
     pose_from_params,
@@ -215,16 +216,11 @@ def _cam1_candidates(cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, sv: Subjec
     ``shared["line_cost_mm2"]`` is the best lines' fit of earlier readings of camera 1's own
     spots (updated here)."""
     plane = sv.plane
-    n_grid = _canonical_grid(75.0, 12.5, 15.0).shape[0]
     groups: dict[tuple[int, ...], list[tuple[dict[int, int], tuple]]] = {}
     for a in hyps:
         grp = _spot_group(a, spots1, floor)
         groups.setdefault(tuple(int(i) for i in grp[0]), []).append((a, grp))
-    # Every spot's wall point once (undistortion is iterative), picked per assignment.
-    rays = cam1.unproject(np.array([[s.u, s.v] for s in spots1]).reshape(-1, 2))
-    nd = rays @ plane.normal
-    meets = nd > 1e-9
-    wall = rays * (plane.distance_mm / np.where(meets, nd, 1.0))[:, None]
+    wall, meets = _spot_wall_points(cam1, spots1, plane)
     out: list[_Cand] = []
     for beams_t, members in groups.items():
         beams = np.array(beams_t)
@@ -236,12 +232,8 @@ def _cam1_candidates(cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, sv: Subjec
                 kept.append((a, grp))
         if not kept:
             continue
-        chunk = max(1, int(2e6 // (n_grid * 3)))  # bound the (G, 3, H) arrays
-        found = [_grid_poses(np.array(P[c0:c0 + chunk]), rig2.origins[beams], rig2.directions[beams],
-                             plane.normal, plane.distance_mm, keep=80) for c0 in range(0, len(P), chunk)]
-        g_R = np.concatenate([f[0] for f in found])
-        g_T = np.concatenate([f[1] for f in found])
-        g_c = np.concatenate([f[2] for f in found])  # (H, k), best first
+        g_R, g_T, g_c = _grid_poses(np.array(P), rig2.origins[beams], rig2.directions[beams], plane.normal,
+                                    plane.distance_mm, keep=80)  # (H, k, ...), best first
         if not np.isfinite(g_c[:, 0]).any():
             continue
         # Wrong assignments fit the beams' lines orders of magnitude worse than the right one
@@ -279,8 +271,7 @@ def _cam1_candidates(cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, sv: Subjec
             if c_ref[j] > max(100.0 * c_best, c_best + tol):
                 break
             h = seed_h[j]
-            if any(h == h2 and np.linalg.norm(T_ref[j] - T2) < 20.0
-                   and np.degrees(np.arccos(np.clip((np.trace(R_ref[j].T @ R2) - 1.0) / 2.0, -1.0, 1.0))) < 2.0
+            if any(h == h2 and np.linalg.norm(T_ref[j] - T2) < 20.0 and _angle_deg(R_ref[j], R2) < 2.0
                    for h2, R2, T2 in taken):
                 continue
             taken.append((h, R_ref[j], T_ref[j]))
@@ -342,17 +333,16 @@ def _fused_candidates(cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, sv: Subje
     if X2 is None:
         return []
     c2own = (idx2, np.array([[s.u, s.v] for s in sv2.spots]), np.array([s.sigma_px for s in sv2.spots]))
-    rays = cam1.unproject(np.array([[s.u, s.v] for s in spots1]).reshape(-1, 2))  # once: undistortion iterates
-    nd = rays @ sv.plane.normal
+    wall, meets = _spot_wall_points(cam1, spots1, sv.plane)
     scored = []
     for a in hyps:
         common = [int(i) for i in idx2 if int(i) in a]
         if len(common) < 3:
             continue
         k = [a[i] for i in common]
-        if np.any(nd[k] <= 1e-9):  # a spot's ray misses the wall
+        if not meets[k].all():  # a spot's ray misses the wall
             continue
-        P = rays[k] * (sv.plane.distance_mm / nd[k])[:, None]
+        P = wall[k]
         q = X2[[list(idx2).index(i) for i in common]]
         R, T = _kabsch(q, P)
         rms = float(np.sqrt(np.mean(np.sum((q @ R.T + T - P) ** 2, axis=1))))
@@ -458,7 +448,7 @@ def estimate_objective(
 def _objective_from_subject(cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, spots1: Sequence[Spot],
                             sv: SubjectView, method: str, cam2: CameraModel | None, spots2: Sequence[Spot] | None,
                             gate_px: float, sigma_floor_px: float, min_beams: int | None,
-                            starts_per_hypothesis: int, shared: dict[str, float] | None = None) -> ObjectiveView:
+                            starts_per_hypothesis: int, shared: dict[str, float]) -> ObjectiveView:
     """The objective view given camera 1's reading of its own spots."""
     used = {(s.u, s.v) for s in sv.spots}
     free = [k for k, s in enumerate(spots1) if (s.u, s.v) not in used]
@@ -478,7 +468,7 @@ def _objective_from_subject(cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, spo
         cands = _fused_candidates(cam1, rig1, rig2, sv, own, hyps, spots1, cam2, spots2, sigma_floor_px, gate_px)
     if not cands:
         cands = _cam1_candidates(cam1, rig1, rig2, sv, own, hyps, spots1, sigma_floor_px, starts_per_hypothesis,
-                                 shared if shared is not None else {"line_cost_mm2": np.inf})
+                                 shared)
         if fused and cands:
             cands = [_Cand(c.chi2, c.assignment, c.x, c.J, _observations(own, c.assignment, spots1, sigma_floor_px,
                                                                         cam2, rig1, rig2, spots2, c.x, gate_px))

@@ -275,6 +275,15 @@ def _model(cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, obs: Observations, c
     return m
 
 
+def _spot_wall_points(cam1: CameraModel, spots: Sequence[Spot], plane: Plane) -> tuple[NDArray, NDArray]:
+    """Where every spot's ray from camera 1 meets the wall, (N, 3) mm, and whether it does
+    (N,) bool: once per frame, picked per assignment (undistortion is iterative)."""
+    rays = cam1.unproject(np.array([[s.u, s.v] for s in spots]).reshape(-1, 2))
+    nd = rays @ plane.normal
+    meets = nd > 1e-9
+    return rays * (plane.distance_mm / np.where(meets, nd, 1.0))[:, None], meets
+
+
 def _own_group(sv: SubjectView, rig: BeamRig) -> tuple[NDArray, NDArray, NDArray]:
     idx = np.array([rig.names.index(s.beam) for s in sv.spots])
     uv = np.array([[s.u, s.v] for s in sv.spots])
