@@ -15,10 +15,45 @@ from numpy.typing import ArrayLike, NDArray
 from laserkit.errors import InputError
 from laserkit.geometry import as_points, as_vector
 
-__all__ = ["CameraModel"]
+__all__ = ["CameraModel", "project_jacobian_params"]
 
 _NEWTON_ITERS = 20
 _NEWTON_TOL = 1e-14
+
+
+def project_jacobian_params(prm: ArrayLike, P: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+    """Pixels (M, 2) and d(u, v)/d(X, Y, Z) (M, 2, 3) of camera-frame points (M, 3), z > 0
+    (unchecked), for camera parameters ``prm`` = (fx, fy, cx, cy, k1, k2, p1, p2, k3), shared
+    (9,) or per point (M, 9).
+
+    The model of :meth:`CameraModel.project_jacobian`, written out per column so that the
+    distortion and its derivative share their terms: solvers pass a few points at a time,
+    where the cost is the number of numpy calls, not the arithmetic (an einsum of the
+    (M, 2, 2) and (M, 2, 3) factors costs more than all of it). Per-point parameters let a
+    stereo pair be evaluated in one pass.
+    """
+    fx, fy, cx, cy, k1, k2, p1, p2, k3 = np.asarray(prm, dtype=np.float64).T
+    iz = 1.0 / P[:, 2]
+    x, y = P[:, 0] * iz, P[:, 1] * iz
+    xx, yy, xy = x * x, y * y, x * y
+    r2 = xx + yy
+    rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    drad = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)  # d rad / d r2
+    uv = np.empty((P.shape[0], 2))
+    uv[:, 0] = fx * (x * rad + 2.0 * p1 * xy + p2 * (r2 + 2.0 * xx)) + cx
+    uv[:, 1] = fy * (y * rad + p1 * (r2 + 2.0 * yy) + 2.0 * p2 * xy) + cy
+    a = rad + 2.0 * xx * drad + 2.0 * p1 * y + 6.0 * p2 * x  # d xd / dx
+    b = 2.0 * xy * drad + 2.0 * p1 * x + 2.0 * p2 * y         # d xd / dy = d yd / dx
+    c = rad + 2.0 * yy * drad + 6.0 * p1 * y + 2.0 * p2 * x   # d yd / dy
+    fxi, fyi = fx * iz, fy * iz
+    J = np.empty((P.shape[0], 2, 3))
+    J[:, 0, 0] = fxi * a
+    J[:, 0, 1] = fxi * b
+    J[:, 0, 2] = -fxi * (a * x + b * y)
+    J[:, 1, 0] = fyi * b
+    J[:, 1, 1] = fyi * c
+    J[:, 1, 2] = -fyi * (b * x + c * y)
+    return uv, J
 
 
 @dataclass(frozen=True, eq=True)
@@ -242,20 +277,15 @@ class CameraModel:
         p = as_points(points_cam, "points_cam")
         if np.any(p[:, 2] <= 0):
             raise InputError("project_jacobian: point(s) at or behind the camera (z <= 0)")
-        z = p[:, 2]
-        xy = p[:, :2] / z[:, None]
-        d = self.distort_normalized(xy)
-        Jd = self._distortion_jacobian(xy)
-        Jn = np.zeros((p.shape[0], 2, 3))
-        Jn[:, 0, 0] = 1.0 / z
-        Jn[:, 1, 1] = 1.0 / z
-        Jn[:, 0, 2] = -xy[:, 0] / z
-        Jn[:, 1, 2] = -xy[:, 1] / z
-        J = np.einsum("nij,njk->nik", Jd, Jn)
-        J[:, 0, :] *= self.fx
-        J[:, 1, :] *= self.fy
-        uv = np.column_stack([self.fx * d[:, 0] + self.cx, self.fy * d[:, 1] + self.cy])
-        return uv, J
+        return self.project_jacobian_raw(p)
+
+    def project_jacobian_raw(self, points_cam: NDArray[np.float64]) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
+        """:meth:`project_jacobian` without validation, for inner loops of solvers.
+
+        ``points_cam`` must be a float (N, 3) array with z > 0; nothing is checked.
+        """
+        k1, k2, p1, p2, k3 = self.dist
+        return project_jacobian_params((self.fx, self.fy, self.cx, self.cy, k1, k2, p1, p2, k3), points_cam)
 
     def normalized_from_pixels(self, pixels: ArrayLike) -> NDArray[np.float64]:
         """Undistorted normalised coordinates ``(X/Z, Y/Z)`` of pixels, shape (N, 2)."""

@@ -46,25 +46,13 @@ def matrix_from_rotvec(rotvec: ArrayLike) -> NDArray[np.float64]:
 
 
 def rodrigues(rotvec: NDArray[np.float64]) -> NDArray[np.float64]:
-    """3x3 matrix of a rotation vector (3,) or a batch (N, 3) -> (N, 3, 3), by Rodrigues' formula.
+    """3x3 matrix of a rotation vector (3,) or a batch (N, 3) -> (N, 3, 3), without validation
+    (non-finite vectors give NaN matrices), for the inner loops of small solvers.
 
-    No validation; scipy's ``Rotation`` costs ~10 us of overhead per call, which matters in the
-    inner loops of small solvers that call this thousands of times per frame.
+    scipy's ``Rotation`` (Cython since 1.8) costs about 27 us per batch call here, half of
+    Rodrigues' formula written in numpy (about 20 array operations).
     """
-    r = np.asarray(rotvec, dtype=np.float64)
-    single = r.ndim == 1
-    r = r.reshape(-1, 3)
-    th = np.linalg.norm(r, axis=1)
-    small = th < 1e-8
-    safe = np.where(small, 1.0, th)
-    s = np.where(small, 1.0, np.sin(th) / safe)   # sin(th)/th
-    c = np.where(small, 0.5, (1.0 - np.cos(th)) / (safe * safe))  # (1 - cos th)/th^2
-    x, y, z = r[:, 0], r[:, 1], r[:, 2]
-    K = np.zeros((r.shape[0], 3, 3))
-    K[:, 0, 1], K[:, 0, 2], K[:, 1, 0] = -z, y, z
-    K[:, 1, 2], K[:, 2, 0], K[:, 2, 1] = -x, -y, x
-    R = np.eye(3)[None] + s[:, None, None] * K + c[:, None, None] * (K @ K)
-    return R[0] if single else R
+    return Rotation.from_rotvec(rotvec).as_matrix()
 
 
 def rotvec_from_matrix(R: ArrayLike) -> NDArray[np.float64]:

@@ -23,17 +23,32 @@ __all__ = ["BatchModel", "batch_lm", "BatchLMResult", "STEPS"]
 STEPS = np.array([1e-7, 1e-7, 1e-4, 1e-7, 1e-7, 1e-7, 1e-4, 1e-4, 1e-4])
 
 
-def _project(cam: CameraModel, X: NDArray) -> NDArray:
-    """Batched projection of (..., 3) points with z > 0 (unchecked) to (..., 2) pixels."""
-    z = X[..., 2]
-    x = X[..., 0] / z
-    y = X[..., 1] / z
-    k1, k2, p1, p2, k3 = cam.dist
-    r2 = x * x + y * y
-    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    xd = x * radial + 2.0 * p1 * x * y + p2 * (r2 + 2.0 * x * x)
-    yd = y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * x * y
-    return np.stack([cam.fx * xd + cam.cx, cam.fy * yd + cam.cy], axis=-1)
+def _hits(O: NDArray, B: NDArray, n: NDArray, d: NDArray) -> tuple[NDArray, NDArray]:
+    """Where beams (S, K, 3) (origins O, unit directions B) meet the planes ``n . X = d``
+    (n (S, 3), d (S,)): points (S, K, 3), and (S,) whether every beam meets its plane ahead
+    of its origin (unchecked arithmetic: the caller marks the other rows invalid)."""
+    nb = np.einsum("ski,si->sk", B, n)
+    t = (d[:, None] - np.einsum("ski,si->sk", O, n)) / nb
+    return O + t[..., None] * B, (nb > 1e-9).all(axis=1) & (t > 0).all(axis=1)
+
+
+def _weighted_residuals(cam: CameraModel, P: NDArray, uv: NDArray, w: NDArray) -> NDArray:
+    """(projection of P (S, K, 3) - observed uv (S, K, 2)) * w (S, K), flattened to (S, 2K);
+    unchecked arithmetic (z > 0 is the caller's test)."""
+    iz = 1.0 / P[..., 2]
+    x = P[..., 0] * iz
+    y = P[..., 1] * iz
+    if cam.has_distortion:
+        k1, k2, p1, p2, k3 = cam.dist
+        xy = x * y
+        r2 = x * x + y * y
+        radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+        x, y = (x * radial + 2.0 * p1 * xy + p2 * (r2 + 2.0 * x * x),
+                y * radial + p1 * (r2 + 2.0 * y * y) + 2.0 * p2 * xy)
+    r = np.empty(P.shape[:2] + (2,))
+    r[..., 0] = (cam.fx * x + (cam.cx - uv[..., 0])) * w
+    r[..., 1] = (cam.fy * y + (cam.cy - uv[..., 1])) * w
+    return r.reshape(P.shape[0], -1)
 
 
 @dataclass
@@ -77,60 +92,67 @@ class BatchModel:
 
         ``sel`` (S,) picks, for each row of X, which batch element's observed pixels to use
         (default: row i uses element i, or the shared pixels).
+
+        Every beam that meets the wall in camera 1's frame (camera 1's own, camera 2's moved by
+        the pose, and camera 1's as camera 2 sees them) is intersected in one pass, and each
+        camera's spots are projected in one pass: these batches are small, and the cost is
+        the number of numpy calls.
         """
         S = X.shape[0]
         cxa, sxa, cya, sya = np.cos(X[:, 0]), np.sin(X[:, 0]), np.cos(X[:, 1]), np.sin(X[:, 1])
-        n = np.stack([sya, -sxa * cya, cxa * cya], axis=1)  # (S, 3)
+        n = np.empty((S, 3))
+        n[:, 0], n[:, 1], n[:, 2] = sya, -sxa * cya, cxa * cya
         d = X[:, 2]
         R = rodrigues(X[:, 3:6])  # (S, 3, 3)
         T = X[:, 6:9]
-        ok = np.ones(S, bool)
-        parts = []
-
-        def hits(O: NDArray, B: NDArray, nn: NDArray, dd: NDArray) -> NDArray:
-            nb = (B @ nn[:, :, None])[..., 0]
-            on = (O @ nn[:, :, None])[..., 0]
-            good = nb > 1e-9
-            t = (dd[:, None] - on) / np.where(good, nb, 1.0)
-            ok[:] &= good.all(axis=1) & (t > 0).all(axis=1)
-            return O + t[..., None] * B
-
-        def add(cam: CameraModel, P: NDArray, uv: NDArray, w: NDArray) -> None:
-            ok[:] &= np.all(P[..., 2] > 0, axis=1)
-            P = P.copy()
-            P[..., 2] = np.where(P[..., 2] > 0, P[..., 2], 1.0)
-            uvs = uv if uv.ndim == 3 else uv[None]
-            ws = w if w.ndim == 2 else w[None]
-            if sel is not None and uv.ndim == 3:
-                uvs = uv[sel]
-            if sel is not None and w.ndim == 2:
-                ws = w[sel]
-            parts.append(((_project(cam, P) - uvs) * ws[..., None]).reshape(S, -1))
-
-        if len(self.o_own):
-            O = np.broadcast_to(self.o_own, (S,) + self.o_own.shape)
-            B = np.broadcast_to(self.b_own, (S,) + self.b_own.shape)
-            add(self.cam1, hits(O, B, n, d), self.uv_own, self.w_own)
-        if len(self.o_oth):
-            O = self.o_oth @ R.transpose(0, 2, 1) + T[:, None, :]
-            B = self.b_oth @ R.transpose(0, 2, 1)
-            add(self.cam1, hits(O, B, n, d), self.uv_oth, self.w_oth)
-        if self.cam2 is not None:
-            n2 = (n[:, None, :] @ R)[:, 0, :]  # R^T n
-            d2 = d - (n * T).sum(axis=1)
-            ok &= d2 > 0
-            if self.o_c2own is not None and len(self.o_c2own):
-                O = np.broadcast_to(self.o_c2own, (S,) + self.o_c2own.shape)
-                B = np.broadcast_to(self.b_c2own, (S,) + self.b_c2own.shape)
-                add(self.cam2, hits(O, B, n2, d2), self.uv_c2own, self.w_c2own)
-            if self.o_c2oth is not None and len(self.o_c2oth):
-                O = np.broadcast_to(self.o_c2oth, (S,) + self.o_c2oth.shape)
-                B = np.broadcast_to(self.b_c2oth, (S,) + self.b_c2oth.shape)
-                P1 = hits(O, B, n, d)
-                P2 = (P1 - T[:, None, :]) @ R  # R^T (P - T)
-                add(self.cam2, P2, self.uv_c2oth, self.w_c2oth)
-        r = np.concatenate(parts, axis=1) if parts else np.zeros((S, 0))
-        ok &= np.all(np.isfinite(X), axis=1)
+        fused = self.cam2 is not None
+        c2own = fused and self.o_c2own is not None and len(self.o_c2own) > 0
+        c2oth = fused and self.o_c2oth is not None and len(self.o_c2oth) > 0
+        k1, k2 = len(self.o_own), len(self.o_oth)
+        k12 = k1 + k2
+        k3 = len(self.o_c2oth) if c2oth else 0  # type: ignore[arg-type]
+        O = np.empty((S, k12 + k3, 3))
+        B = np.empty((S, k12 + k3, 3))
+        O[:, :k1], B[:, :k1] = self.o_own, self.b_own
+        Rt = R.transpose(0, 2, 1)
+        O[:, k1:k12] = self.o_oth @ Rt + T[:, None, :]
+        B[:, k1:k12] = self.b_oth @ Rt
+        if c2oth:
+            O[:, k12:], B[:, k12:] = self.o_c2oth, self.b_c2oth
+        with np.errstate(all="ignore"):
+            P, ok = _hits(O, B, n, d)
+            groups = [(self.cam1, P[:, :k12], ((self.uv_own, self.w_own, k1), (self.uv_oth, self.w_oth, k2)))]
+            if fused:
+                n2 = np.einsum("si,sij->sj", n, R)  # R^T n: the wall in camera 2's frame
+                d2 = d - np.einsum("si,si->s", n, T)
+                ok &= d2 > 0
+                P2, obs2 = [], []
+                if c2own:
+                    Q, ok2 = _hits(np.broadcast_to(self.o_c2own, (S,) + self.o_c2own.shape),  # type: ignore[union-attr]
+                                   np.broadcast_to(self.b_c2own, (S,) + self.b_c2own.shape), n2, d2)  # type: ignore[union-attr]
+                    ok &= ok2
+                    P2.append(Q)
+                    obs2.append((self.uv_c2own, self.w_c2own, Q.shape[1]))
+                if c2oth:
+                    P2.append((P[:, k12:] - T[:, None, :]) @ R)  # R^T (P - T)
+                    obs2.append((self.uv_c2oth, self.w_c2oth, k3))
+                if P2:
+                    groups.append((self.cam2, np.concatenate(P2, axis=1) if len(P2) > 1 else P2[0], tuple(obs2)))
+            parts = []
+            for cam, Pc, obs in groups:
+                uvs = [(uv if uv.ndim == 2 or sel is None else uv[sel], w if w.ndim == 1 or sel is None else w[sel])
+                       for uv, w, k in obs if k]  # type: ignore[union-attr]
+                if not uvs:
+                    continue
+                ok &= (Pc[..., 2] > 0).all(axis=1)
+                if len(uvs) == 1:
+                    uvc, wc = uvs[0]
+                else:  # one array of observations per camera: (S, K, 2) and (S, K)
+                    uvc = np.concatenate([np.broadcast_to(uv, (S,) + uv.shape[-2:]) for uv, _ in uvs], axis=1)
+                    wc = np.concatenate([np.broadcast_to(w, (S, w.shape[-1])) for _, w in uvs], axis=1)
+                parts.append(_weighted_residuals(cam, Pc, uvc, wc))  # type: ignore[arg-type]
+        r = np.concatenate(parts, axis=1) if len(parts) > 1 else (parts[0] if parts else np.zeros((S, 0)))
+        ok &= np.isfinite(X).all(axis=1)
         r[~ok] = np.inf
         return r
 

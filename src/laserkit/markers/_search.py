@@ -214,35 +214,46 @@ def _refine_poses(P: NDArray, o: NDArray, b: NDArray, R0: NDArray, n: NDArray, d
     R (S, 3, 3), T (S, 3), cost (S,) mm^2.
     """
     S = R0.shape[0]
+    h = 1e-6
+    steps = rodrigues(h * np.eye(3))  # (3, 3, 3): small rotations about each axis
+
+    def with_jacobian(Pi: NDArray, Ri: NDArray) -> tuple[NDArray, NDArray, NDArray]:
+        """Offsets (s, M), positions (s, 3) and forward-difference Jacobian (s, M, 3) at
+        rotations Ri (s, 3, 3), from one evaluation of the rotations and their perturbations
+        together (left-multiplied: about camera 1's axes). A trial step is evaluated with the
+        Jacobian it needs if accepted: one call per iteration instead of two, which is what
+        these small arrays cost."""
+        Rp = np.concatenate([Ri[:, None], steps[None] @ Ri[:, None]], axis=1).reshape(-1, 3, 3)
+        rp, Tp = _line_residuals(np.repeat(Pi, 4, axis=0), o, b, Rp, n, d)
+        rp = rp.reshape(len(Ri), 4, -1)
+        with np.errstate(invalid="ignore"):
+            J = ((rp[:, 1:] - rp[:, :1]) / h).transpose(0, 2, 1)
+        return rp[:, 0], Tp[::4], np.where(np.isfinite(J), J, 0.0)
+
     R = np.array(R0, float)
-    r, T = _line_residuals(P, o, b, R, n, d)
+    r, T, J = with_jacobian(P, R)
     cost = np.einsum("sm,sm->s", r, r)
     cost[~np.isfinite(cost)] = np.inf
     lam = np.full(S, 1e-3)
     active = np.isfinite(cost)
-    h = 1e-6
-    steps = rodrigues(h * np.eye(3))  # (3, 3, 3): small rotations about each axis
     for it in range(iters):
         idx = np.flatnonzero(active)
         if idx.size == 0:
             break
-        Rp = (steps[None] @ R[idx][:, None]).reshape(-1, 3, 3)  # left-multiplied: about camera 1's axes
-        rp, _ = _line_residuals(np.repeat(P[idx], 3, axis=0), o, b, Rp, n, d)
-        J = ((rp.reshape(idx.size, 3, -1) - r[idx][:, None, :]) / h).transpose(0, 2, 1)  # (s, M, 3)
-        J = np.where(np.isfinite(J), J, 0.0)
-        A = J.transpose(0, 2, 1) @ J
-        g = (J.transpose(0, 2, 1) @ r[idx][..., None])[..., 0]
+        Ja = J[idx]
+        A = Ja.transpose(0, 2, 1) @ Ja
+        g = (Ja.transpose(0, 2, 1) @ r[idx][..., None])[..., 0]
         diag = np.maximum(np.einsum("sii->si", A), 1e-12)
         Ad = A + (lam[idx, None] * diag)[:, :, None] * np.eye(3)[None]
         Ainv, det = _inv3_sym(Ad)
         dx = -(Ainv @ g[..., None])[..., 0]
         Rn = rodrigues(dx) @ R[idx]
-        rn, Tn = _line_residuals(P[idx], o, b, Rn, n, d)
+        rn, Tn, Jn = with_jacobian(P[idx], Rn)
         cn = np.einsum("sm,sm->s", rn, rn)
         better = np.isfinite(cn) & (cn < cost[idx]) & (det > 0)
         bi = idx[better]
         gain = cost[bi] - cn[better]
-        R[bi], T[bi], r[bi], cost[bi] = Rn[better], Tn[better], rn[better], cn[better]
+        R[bi], T[bi], r[bi], cost[bi], J[bi] = Rn[better], Tn[better], rn[better], cn[better], Jn[better]
         lam[bi] = np.maximum(lam[bi] / 3.0, 1e-9)
         wi = idx[~better]
         lam[wi] *= 4.0

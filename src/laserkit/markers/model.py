@@ -47,12 +47,12 @@ def predict_pixels_jacobian(camera: CameraModel, origins: NDArray, directions: N
     X = origins + t[:, None] * directions
     if np.any(X[:, 2] <= 0):
         raise EstimationError("a beam meets the wall behind the camera")
-    uv, Jp = camera.project_jacobian(X)
-    dt = np.empty((X.shape[0], 3))
-    dt[:, :2] = -(X @ dn) / nb[:, None]
-    dt[:, 2] = 1.0 / nb
-    dX = directions[:, :, None] * dt[:, None, :]  # (M, 3, 3)
-    return uv, np.einsum("mij,mjk->mik", Jp, dX)
+    uv, Jp = camera.project_jacobian_raw(X)
+    dt = np.empty((X.shape[0], 1, 3))
+    dt[:, 0, :2] = -(X @ dn) / nb[:, None]
+    dt[:, 0, 2] = 1.0 / nb
+    # dX/dparams = b dt^T (rank one per beam), so d(uv)/dparams = (Jp b) dt^T.
+    return uv, (Jp @ directions[:, :, None]) * dt
 
 
 def ray_beam_points(camera: CameraModel, origins: NDArray, directions: NDArray, pixels: NDArray

@@ -193,16 +193,20 @@ def solve_subject_ml(
     o, b = rig.origins, rig.directions
     x0 = _initial_params(camera, rig, uv) if p0 is None else np.asarray(p0, float)
     w = 1.0 / sig
+    # The model gives pixels and Jacobian together; the solver asks for the Jacobian at the
+    # point it has just evaluated (an accepted step), so the last one is kept.
+    last: dict[str, NDArray] = {}
 
     def fun(p: NDArray) -> NDArray:
         try:
-            pred, _ = predict_pixels_jacobian(camera, o, b, p)
+            pred, J = predict_pixels_jacobian(camera, o, b, p)
         except EstimationError:
             return np.full(2 * len(rig), np.inf)
+        last["p"], last["J"] = p.copy(), J
         return ((pred - uv) * w[:, None]).ravel()
 
     def jac(p: NDArray) -> NDArray:
-        _, J = predict_pixels_jacobian(camera, o, b, p)
+        J = last["J"] if "p" in last and np.array_equal(p, last["p"]) else predict_pixels_jacobian(camera, o, b, p)[1]
         return (J * w[:, None, None]).reshape(-1, 3)
 
     res = levenberg_marquardt(fun, x0, jac=jac)
@@ -326,13 +330,12 @@ def subject_alternatives(
         uv = np.array([[spots[k].u, spots[k].v] for k in a.values()])
         sig = np.sqrt(np.array([spots[k].sigma_px for k in a.values()]) ** 2 + sigma_floor_px**2)
         try:
-            p, cov, resid, chi2 = solve_subject_ml(camera, sub, uv, sig)
-            cal = _calibration_sigma_px(camera, sub, p)
-            if np.any(cal > 0):
-                # The beams' calibration uncertainty spreads the predicted spots: add it to the
-                # noise at the ranges of this solution, and solve again.
-                sig = np.sqrt(sig**2 + cal**2)
-                p, cov, resid, chi2 = solve_subject_ml(camera, sub, uv, sig, p)
+            p0 = _initial_params(camera, sub, uv)
+            # The beams' calibration uncertainty spreads the predicted spots: add it to the
+            # noise at the ranges of the closed-form plane (the spread changes by far less than
+            # itself between that plane and the fitted one).
+            sig = np.sqrt(sig**2 + _calibration_sigma_px(camera, sub, p0) ** 2)
+            p, cov, resid, chi2 = solve_subject_ml(camera, sub, uv, sig, p0)
         except EstimationError as exc:
             scored.append((np.inf, a, None, str(exc)))
             continue

@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from laserkit.camera.model import CameraModel
+from laserkit.camera.model import CameraModel, project_jacobian_params
 from laserkit.camera.stereo import StereoRig
 from laserkit.errors import EstimationError, InputError
 from laserkit.geometry import as_points, closest_points_between_lines
@@ -188,35 +188,13 @@ def _project_jac(prm: NDArray[np.float64], P: NDArray[np.float64]) -> tuple[NDAr
     """Pixels (M, 2) and d(u, v)/d(X, Y, Z) (M, 2, 3) of camera-frame points (M, 3), z > 0, with
     per-point camera parameters ``prm`` (M, 9) or (9,) (:func:`_params`).
 
-    The model of :meth:`CameraModel.project_jacobian` (tested equal), written out so that both
-    cameras are evaluated in one pass of array operations: for one dot per frame the cost is
-    the number of numpy calls, not the arithmetic (about 60 us per pass, 0.2 ms for the two
-    calls of ``project_jacobian``).
+    :func:`~laserkit.camera.model.project_jacobian_params` (both cameras in one pass: for one
+    dot per frame the cost is the number of numpy calls, not the arithmetic), with plain
+    Python floats for one or two points.
     """
     if P.shape[0] <= 2:
         return _project_jac_few(prm, P)
-    fx, fy, cx, cy, k1, k2, p1, p2, k3 = prm.T
-    iz = 1.0 / P[:, 2]
-    x, y = P[:, 0] * iz, P[:, 1] * iz
-    xx, yy, xy = x * x, y * y, x * y
-    r2 = xx + yy
-    rad = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
-    drad = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)
-    uv = np.empty((P.shape[0], 2))
-    uv[:, 0] = fx * (x * rad + 2.0 * p1 * xy + p2 * (r2 + 2.0 * xx)) + cx
-    uv[:, 1] = fy * (y * rad + p1 * (r2 + 2.0 * yy) + 2.0 * p2 * xy) + cy
-    a = rad + 2.0 * xx * drad + 2.0 * p1 * y + 6.0 * p2 * x  # d xd / dx
-    b = 2.0 * xy * drad + 2.0 * p1 * x + 2.0 * p2 * y         # d xd / dy = d yd / dx
-    c = rad + 2.0 * yy * drad + 6.0 * p1 * y + 2.0 * p2 * x   # d yd / dy
-    fxi, fyi = fx * iz, fy * iz
-    J = np.empty((P.shape[0], 2, 3))
-    J[:, 0, 0] = fxi * a
-    J[:, 0, 1] = fxi * b
-    J[:, 0, 2] = -fxi * (a * x + b * y)
-    J[:, 1, 0] = fyi * b
-    J[:, 1, 1] = fyi * c
-    J[:, 1, 2] = -fyi * (b * x + c * y)
-    return uv, J
+    return project_jacobian_params(prm, P)
 
 
 def _proj1(prm: list[float], X: float, Y: float, Z: float) -> tuple[float, float, tuple[float, ...]]:
