@@ -36,10 +36,12 @@ def test_unproject_matches_opencv_over_whole_image(cam, rng):
     np.testing.assert_allclose(cam.project(rays), uv, atol=1e-8)
 
 
-def test_project_jacobian_matches_finite_differences(rng):
-    cam = CAMERAS[3]
+@pytest.mark.parametrize("cam", CAMERAS)
+def test_project_jacobian_matches_finite_differences(rng, cam):
+    """The written-out projection-with-Jacobian kernel against project (distort_normalized)."""
     pts = cam.unproject(image_pixels(cam, rng, 50)) * 1000
     uv, J = cam.project_jacobian(pts)
+    np.testing.assert_allclose(uv, cam.project(pts), atol=1e-9)
     h = 1e-4
     for k in range(3):
         dp = np.zeros(3)

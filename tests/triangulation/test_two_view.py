@@ -194,9 +194,12 @@ def test_internal_models_agree_with_the_camera(rng):
     P = points(rng, 30)
     for cam in (rig.left, rig.right, mono_camera()):
         uv, J = _project_jac(_params(cam), P)
-        uv0, J0 = cam.project_jacobian(P)
-        np.testing.assert_allclose(uv, uv0, atol=1e-9)
-        np.testing.assert_allclose(J, J0, rtol=1e-9, atol=1e-12)
+        np.testing.assert_allclose(uv, cam.project(P), atol=1e-9)
+        np.testing.assert_allclose(J, cam.project_jacobian(P)[1], rtol=1e-9, atol=1e-12)
+        for k in range(0, 30, 2):  # the plain-float path for one or two points
+            uv2, J2 = _project_jac(_params(cam), P[k:k + 2])
+            np.testing.assert_allclose(uv2, uv[k:k + 2], atol=1e-9)
+            np.testing.assert_allclose(J2, J[k:k + 2], rtol=1e-9, atol=1e-12)
     # Undistortion, including the corners of a strongly distorted lens.
     mono = mono_camera()
     strong = StereoRig.from_rt(mono, mono.with_(name="r"), np.eye(3), [-60.0, 0, 0])

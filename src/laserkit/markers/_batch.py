@@ -214,10 +214,12 @@ def batch_lm(model: BatchModel, X0: NDArray, sel: NDArray | None = None, *, max_
             break
         idx = np.flatnonzero(active)
         Ja, ra = J[idx], r[idx]
-        A = np.einsum("smi,smj->sij", Ja, Ja)
-        g = np.einsum("smi,sm->si", Ja, ra)
+        Jt = Ja.transpose(0, 2, 1)
+        A = Jt @ Ja  # matmul: a third of einsum's time at these sizes
+        g = (Jt @ ra[..., None])[..., 0]
         diag = np.maximum(np.einsum("sii->si", A), 1e-12)
-        Ad = A + (lam[idx, None] * diag)[:, :, None] * np.eye(len(fi))[None]
+        Ad = A.copy()
+        Ad.reshape(len(idx), -1)[:, ::len(fi) + 1] += lam[idx, None] * diag
         try:
             dx = -np.linalg.solve(Ad, g[..., None])[..., 0]
         except np.linalg.LinAlgError:

@@ -5,7 +5,7 @@ distinct and mirrored starting poses, absolute orientation, the assignment hypot
 from __future__ import annotations
 
 import itertools
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from functools import lru_cache
 
 import numpy as np
@@ -177,8 +177,10 @@ def _line_residuals(P: NDArray, o: NDArray, b: NDArray, R: NDArray, n: NDArray, 
     v = P - Ro
     Qv = v - m * np.einsum("ski,ski->sk", m, v)[..., None]
     A = K * np.eye(3)[None] - m.transpose(0, 2, 1) @ m
-    Ainv, det = _inv3_sym(A)
-    T = (Ainv @ Qv.sum(axis=1)[..., None])[..., 0]  # (S, 3)
+    # LAPACK's batched det and solve: a third of the adjugate's numpy calls (a singular
+    # system, all beams of the assignment parallel, is solved as the identity and marked bad).
+    det = np.linalg.det(A)
+    T = np.linalg.solve(np.where((det > 1e-12)[:, None, None], A, np.eye(3)), Qv.sum(axis=1)[..., None])[..., 0]
     w = v - T[:, None, :]
     r = (w - m * np.einsum("ski,ski->sk", m, w)[..., None]).reshape(len(R), -1)
     bad = ((np.einsum("ski,i->sk", Ro, n) + (T @ n)[:, None]).max(axis=1) >= d) | ((m @ n).min(axis=1) <= 0) | (
@@ -245,12 +247,15 @@ def _refine_poses(P: NDArray, o: NDArray, b: NDArray, R0: NDArray, n: NDArray, d
         g = (Ja.transpose(0, 2, 1) @ r[idx][..., None])[..., 0]
         diag = np.maximum(np.einsum("sii->si", A), 1e-12)
         Ad = A + (lam[idx, None] * diag)[:, :, None] * np.eye(3)[None]
-        Ainv, det = _inv3_sym(Ad)
-        dx = -(Ainv @ g[..., None])[..., 0]
+        try:  # positive definite with the damping
+            dx = -np.linalg.solve(Ad, g[..., None])[..., 0]
+        except np.linalg.LinAlgError:
+            Ainv, _ = _inv3_sym(Ad)
+            dx = -(Ainv @ g[..., None])[..., 0]
         Rn = rodrigues(dx) @ R[idx]
         rn, Tn, Jn = with_jacobian(P[idx], Rn)
         cn = np.einsum("sm,sm->s", rn, rn)
-        better = np.isfinite(cn) & (cn < cost[idx]) & (det > 0)
+        better = np.isfinite(cn) & (cn < cost[idx]) & np.isfinite(dx).all(axis=1)
         bi = idx[better]
         gain = cost[bi] - cn[better]
         R[bi], T[bi], r[bi], cost[bi], J[bi] = Rn[better], Tn[better], rn[better], cn[better], Jn[better]
@@ -319,7 +324,7 @@ def _angle_deg(R1: NDArray, R2: NDArray) -> float:
     return float(np.degrees(np.arccos(np.clip((np.trace(R1.T @ R2) - 1.0) / 2.0, -1.0, 1.0))))
 
 
-def _distinct(starts: list[tuple[NDArray, NDArray]], min_rot_deg: float = 15.0, min_shift_mm: float = 100.0,
+def _distinct(starts: Iterable[tuple[NDArray, NDArray]], min_rot_deg: float = 15.0, min_shift_mm: float = 100.0,
               limit: int = 6) -> list[tuple[NDArray, NDArray]]:
     """The best grid poses that differ from each other (rotation or position): one start per basin."""
     out: list[tuple[NDArray, NDArray]] = []

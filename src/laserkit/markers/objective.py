@@ -20,6 +20,7 @@ about as well the result is reported as ambiguous instead of guessing.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -189,7 +190,9 @@ def _polish(c: _Cand, cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, cam2: Cam
     """Refine a candidate to full convergence, with the calibration spread in the noise."""
     obs = _inflate(c.obs, c.obs, c.x, cam1, rig1, rig2, cam2) if calibrated_noise else c.obs
     # Started at a minimum (of slightly different weights): Gauss-Newton steps, barely damped.
-    r = batch_lm(_model(cam1, rig1, rig2, obs, cam2), c.x[None], max_iter=100, tol=1e-10, atol=1e-4, lam0=1e-7)
+    # The new weights move chi^2 by a few 1e-3 in all (over the published geometries): steps
+    # that gain under 1e-3 are not worth their evaluation.
+    r = batch_lm(_model(cam1, rig1, rig2, obs, cam2), c.x[None], max_iter=100, tol=1e-10, atol=1e-3, lam0=1e-7)
     if not np.isfinite(r.cost[0]):
         return c
     return _Cand(float(r.cost[0]), c.assignment, r.x[0], r.jacobian[0], obs)
@@ -245,8 +248,9 @@ def _cam1_candidates(cam1: CameraModel, rig1: BeamRig, rig2: BeamRig, sv: Subjec
         for h, (_a, _grp, (Rs, Ts, cs), _P) in enumerate(kept3):
             # The best grid pose, its mirror (camera 2's tilt reflected about the wall normal:
             # the second minimum of nearly parallel beams), and other distinct grid poses.
-            seeds = [(Rs[0], Ts[0]), _mirror(Rs[0], Ts[0], plane)]
-            seeds += [(Rs[j], Ts[j]) for j in range(1, len(cs)) if np.isfinite(cs[j])]
+            # (A generator: the few distinct ones are usually among the first of the 80.)
+            seeds = itertools.chain([(Rs[0], Ts[0]), _mirror(Rs[0], Ts[0], plane)],
+                                    ((Rs[j], Ts[j]) for j in np.flatnonzero(np.isfinite(cs[1:])) + 1))
             for R, _T in _distinct(seeds, limit=starts):
                 seed_R.append(R)
                 seed_h.append(h)
