@@ -49,8 +49,8 @@ def rodrigues(rotvec: NDArray[np.float64]) -> NDArray[np.float64]:
     """3x3 matrix of a rotation vector (3,) or a batch (N, 3) -> (N, 3, 3), without validation
     (non-finite vectors give NaN matrices), for the inner loops of small solvers.
 
-    scipy's ``Rotation`` (Cython since 1.8) costs about 27 us per batch call here, half of
-    Rodrigues' formula written in numpy (about 20 array operations).
+    scipy's ``Rotation`` costs about 27 us per batch call (scipy 1.17 on the benchmark
+    machine), half of Rodrigues' formula written in numpy (about 20 array operations).
     """
     return Rotation.from_rotvec(rotvec).as_matrix()
 
