@@ -21,3 +21,29 @@ def test_unknown_benchmark_is_a_usage_error(capsys):
         main(["bench", "nonesuch"])
     assert exc.value.code == 2
     assert "invalid choice" in capsys.readouterr().err
+
+
+def test_figures_are_drawn_from_the_result_into_the_directory(tmp_path, monkeypatch, capsys):
+    """--figures hands the benchmark's own result to its plot and reports the files on stderr."""
+    mod = importlib.import_module(BENCHES["markers"])
+    result = {"experiments": {}, "summary": [], "quick": True}
+    seen = {}
+
+    def plot(res, out_dir):
+        seen["args"] = (res, out_dir)
+        path = tmp_path / "figs" / "markers_x.png"
+        path.write_bytes(b"png")
+        return [str(path)]
+
+    monkeypatch.setattr(mod, "run", lambda quick=False, progress=None: result)
+    monkeypatch.setattr(mod, "markdown", lambda res: "| table |")
+    monkeypatch.setattr(mod, "plot", plot)
+    assert main(["bench", "markers", "--quick", "--figures", str(tmp_path / "figs")]) == 0
+    out = capsys.readouterr()
+    assert seen["args"] == (result, str(tmp_path / "figs"))
+    assert "| table |" in out.out and "figure: " + str(tmp_path / "figs" / "markers_x.png") in out.err
+
+
+def test_figures_for_a_benchmark_without_any_is_an_input_error(tmp_path, capsys):
+    assert main(["bench", "stripes", "--quick", "--figures", str(tmp_path)]) == 2
+    assert "draws no figures" in capsys.readouterr().err

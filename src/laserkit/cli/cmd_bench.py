@@ -4,9 +4,13 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
+import sys
+from collections.abc import Callable
 from typing import Any
 
 from laserkit.cli._common import add_json_flag, emit, progress_callback
+from laserkit.errors import InputError
 
 # name -> module in laserkit.bench (each has run(quick=..., progress=...) and markdown(result)).
 BENCHES = {
@@ -26,13 +30,26 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("name", nargs="?", default="speed", choices=sorted(BENCHES), help="benchmark (default: speed)")
     p.add_argument("--quick", action="store_true", help="a smaller, faster run")
     p.add_argument("-o", "--out", help="also write the Markdown table to this file")
+    p.add_argument("--figures", metavar="DIR",
+                   help="also draw the benchmark's figures into DIR (markers: the published experiments' error "
+                        "plots against distance and angle; track: track_error.png); docs/figures holds the "
+                        "documented ones")
     add_json_flag(p)
     p.set_defaults(func=run)
+
+
+# Benchmarks that draw figures from their result: name -> (module, result, directory) -> paths.
+_FIGURES: dict[str, Callable[[Any, dict[str, Any], str], list[str]]] = {
+    "markers": lambda mod, res, d: list(mod.plot(res, d)),
+    "track": lambda mod, res, d: [str(mod.plot(res, os.path.join(d, "track_error.png")))],
+}
 
 
 def run(args: argparse.Namespace) -> int:
     from laserkit._fileio import atomic_write_text
 
+    if args.figures and args.name not in _FIGURES:
+        raise InputError(f"bench {args.name} draws no figures (--figures is for: {', '.join(_FIGURES)})")
     mod = importlib.import_module(BENCHES[args.name])
     kw: dict[str, Any] = {"quick": args.quick}
     if "progress" in mod.run.__code__.co_varnames:
@@ -41,6 +58,10 @@ def run(args: argparse.Namespace) -> int:
     md = mod.markdown(result)
     if args.out:
         atomic_write_text(args.out, md + "\n")
+    if args.figures:
+        os.makedirs(args.figures, exist_ok=True)
+        for path in _FIGURES[args.name](mod, result, args.figures):
+            print(f"figure: {path}", file=sys.stderr)  # stdout is the table or the JSON
     if args.json:
         emit(args, result)
     else:
