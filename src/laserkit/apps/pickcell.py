@@ -28,21 +28,21 @@ from __future__ import annotations
 import math
 from collections import Counter, deque
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from numpy.typing import NDArray
 
-from laserkit.apps.conveyor import CellClock, CellLayout, ConveyorTracker, MotionModel, default_layout
+from laserkit.apps.conveyor import CellClock, ConveyorTracker
+from laserkit.apps.pickcell_books import CellReport, PieceOutcome, PieceRecord
+from laserkit.apps.pickcell_config import CellConfig
 from laserkit.apps.pickcell_fsm import IGNORE, Event, State, transition_table
 from laserkit.apps.pickcell_log import EventLog
+from laserkit.apps.pickcell_plan import Intercept, plan_intercept
 from laserkit.apps.pickcell_sensor import MeasuredPiece, PieceSensor, ScanFailure
 from laserkit.devices.abb_link import AbbCommandError, AbbLink, MoveResult, TargetPose
 from laserkit.devices.gripper import AxGripper
 from laserkit.errors import DeviceError, DeviceTimeoutError, InputError, LaserkitError, ProtocolError
-from laserkit.sim.abb_controller import Irb140Motion
 
 __all__ = [
     "CellConfig",
@@ -58,263 +58,6 @@ _PHASE_OF = {
     State.APPROACH: "move", State.TRACK: "track", State.DESCEND: "move", State.RETREAT: "move",
     State.GRIP: "grip", State.LIFT: "place", State.VERIFY: "place", State.TO_PLACE: "place", State.RELEASE: "place",
 }  # fmt: skip
-
-
-@dataclass(frozen=True)
-class CellConfig:
-    """How the cell behaves (times in cell seconds).
-
-    Parameters
-    ----------
-    layout : CellLayout
-        Belt, pick window, speeds, approach height (calibration of the cell).
-    belt_speed_mm_s : float
-        Nominal belt speed, used until the encoder gives an estimate.
-    max_attempts : int
-        Descents per piece (failed grasps and misaligned arrivals) before it is rejected.
-    max_replans : int
-        Re-plans after arriving late above a piece before it is rejected.
-    max_resumes : int
-        :meth:`AbbLink.resume` calls for one timed-out motion before it is a device failure.
-    max_faults : int
-        Device failures in a row (without a completed motion between) before the cell stops.
-    poll_period_s : float
-        Sensor polling period while idle.
-    track_slack_s : float
-        Planned wait above a piece before the descent (absorbs timing jitter).
-    overhead_s : float
-        Initial estimate of the command overhead (send to DONE, beyond the motion time); then
-        the median of the last 15 fault-free motions.
-    align_tol_mm : float
-        Largest predicted offset of the piece from the TCP, along and across its axis, at which
-        the gripper is closed.
-    late_tol_s : float
-        Arriving above a piece this much after the planned descent time means re-planning.
-    idle_timeout_s : float
-        Stop when no piece has come for this long and nothing is queued.
-    max_run_s : float or None
-        Stop after this long (remaining pieces are rejected "cell stopped").
-    motion : MotionModel
-        The robot's motion-time model (the IRB 140 model of the emulator by default).
-    """
-
-    layout: CellLayout = field(default_factory=default_layout)
-    belt_speed_mm_s: float = 40.0
-    max_attempts: int = 3
-    max_replans: int = 4
-    max_resumes: int = 3
-    max_faults: int = 3
-    poll_period_s: float = 0.25
-    track_slack_s: float = 0.2
-    overhead_s: float = 0.03
-    align_tol_mm: float = 6.0
-    late_tol_s: float = 0.05
-    idle_timeout_s: float = 30.0
-    max_run_s: float | None = None
-    motion: MotionModel = field(default_factory=Irb140Motion)
-
-    def __post_init__(self) -> None:
-        if not isinstance(self.layout, CellLayout):
-            raise InputError(f"CellConfig layout: expected a CellLayout, got {type(self.layout).__name__}")
-        for key in ("max_attempts", "max_replans", "max_resumes", "max_faults"):
-            n = getattr(self, key)
-            if not isinstance(n, int) or isinstance(n, bool) or n < (1 if key == "max_attempts" else 0):
-                raise InputError(f"CellConfig {key}: expected an integer >= {1 if key == 'max_attempts' else 0}, "
-                                 f"got {n!r}")  # fmt: skip
-        for key in ("belt_speed_mm_s", "poll_period_s", "track_slack_s", "overhead_s", "align_tol_mm", "late_tol_s",
-                    "idle_timeout_s"):  # fmt: skip
-            v = float(getattr(self, key))
-            if not math.isfinite(v) or v < 0 or (v == 0 and key in ("belt_speed_mm_s", "poll_period_s")):
-                raise InputError(f"CellConfig {key}: expected a positive number, got {getattr(self, key)!r}")
-            object.__setattr__(self, key, v)
-        if self.max_run_s is not None and not (math.isfinite(self.max_run_s) and self.max_run_s > 0):
-            raise InputError(f"CellConfig max_run_s: expected a positive number or None, got {self.max_run_s!r}")
-
-
-# ---------------------------------------------------------------------------------- planning
-@dataclass(frozen=True)
-class Intercept:
-    """A planned pick.
-
-    Attributes
-    ----------
-    t_close_s : float
-        Cell time at which the jaws should close on the piece.
-    center_belt_mm : ndarray, shape (3,)
-        Predicted piece centre at ``t_close_s``, belt frame, mm.
-    pick, hover : TargetPose
-        Pick pose and the approach pose above it (base frame).
-    approach_s, descent_s : float
-        Predicted motion times (robot model), s.
-    """
-
-    t_close_s: float
-    center_belt_mm: NDArray[np.float64]
-    pick: TargetPose
-    hover: TargetPose
-    approach_s: float
-    descent_s: float
-
-
-def plan_intercept(
-    piece: MeasuredPiece,
-    *,
-    tracker: ConveyorTracker,
-    layout: CellLayout,
-    motion: MotionModel,
-    robot: TargetPose,
-    now_s: float,
-    overhead_s: float,
-    slack_s: float,
-    gripper_height_mm: float,
-) -> Intercept | None:
-    """The earliest feasible pick of a piece, or None if it would lie past the pick window.
-
-    Solves ``t = max(t_window_start, now + overhead + T(robot -> hover(t)) + slack + overhead +
-    T(hover(t) -> pick(t)))`` by fixed-point iteration (a contraction: the belt is much slower than
-    the robot), where ``pick(t)`` is the pick pose at the piece's predicted position at ``t`` and
-    ``T`` the motion model.
-    """
-    y0, y1 = layout.pick_window_mm
-    t_ws = tracker.time_at(piece.encoder_mm + (y0 - piece.center_mm[1]))
-
-    def poses(t: float) -> tuple[NDArray[np.float64], TargetPose, TargetPose]:
-        c = piece.center_at(tracker.travel_at(t))
-        pick = layout.pick_pose(c, piece.orientation_rad, piece.height_mm, gripper_height_mm, robot.rz_rad)
-        return c, pick, layout.hover(pick)
-
-    t = max(now_s, t_ws)
-    ta = td = 0.0
-    for _ in range(50):
-        _, pick, hover = poses(t)
-        ta = motion.duration_s(robot, hover, layout.approach_speed_mm_s)
-        td = motion.duration_s(hover, pick, layout.descent_speed_mm_s)
-        t_new = max(t_ws, now_s + overhead_s + ta + slack_s + overhead_s + td)
-        if abs(t_new - t) < 1e-4:
-            t = t_new
-            break
-        t = t_new
-    c, pick, hover = poses(t)
-    if c[1] > y1:
-        return None
-    return Intercept(t, c, pick, hover, ta, td)
-
-
-# ---------------------------------------------------------------------------------- books
-@dataclass
-class _Piece:
-    id: int
-    ref: str
-    measurement: MeasuredPiece | None
-    failure: ScanFailure | None
-    t_scan_s: float
-    t_intake_s: float
-    status: str = "new"  # new, queued, active, placed, rejected
-    reason: str = ""
-    attempts: int = 0
-    grip_misses: int = 0
-    replans: int = 0
-    t_done_s: float | None = None
-    last_problem: str = ""
-    t_scan_end_s: float = 0.0
-    queued_logged: bool = False
-
-    @property
-    def encoder_mm(self) -> float:
-        return self.measurement.encoder_mm if self.measurement is not None else self.failure.encoder_mm  # type: ignore[union-attr]
-
-    def y_at(self, travel_mm: float) -> float:
-        if self.measurement is not None:
-            return float(self.measurement.center_at(travel_mm)[1])
-        f = self.failure
-        y = float(f.center_mm[1]) if f is not None and f.center_mm is not None else 0.0
-        return y + travel_mm - self.encoder_mm
-
-
-@dataclass(frozen=True)
-class PieceOutcome:
-    """The final record of one piece."""
-
-    piece: int
-    outcome: str
-    reason: str
-    ref: str
-    attempts: int
-    grip_misses: int
-    replans: int
-    length_mm: float | None
-    t_intake_s: float
-    t_done_s: float
-
-    def to_dict(self) -> dict[str, Any]:
-        return {
-            "piece": self.piece, "outcome": self.outcome, "reason": self.reason, "ref": self.ref,
-            "attempts": self.attempts, "grip_misses": self.grip_misses, "replans": self.replans,
-            "length_mm": self.length_mm, "t_intake_s": self.t_intake_s, "t_done_s": self.t_done_s,
-        }  # fmt: skip
-
-
-@dataclass(frozen=True)
-class CellReport:
-    """What a run of the cell did.
-
-    Attributes
-    ----------
-    outcomes : tuple of PieceOutcome
-        One per piece the sensor reported, in id order.
-    unresolved : tuple of int
-        Ids of pieces without an outcome (should be empty).
-    retries : dict
-        Retries by kind (link retransmissions, resumes, reconnects, grasp misses, re-plans, ...).
-    moves : list of dict
-        Every robot motion the cell saw completed: ``session``, ``seq``, ``command``, ``piece``.
-    link_stats : dict
-        :class:`~laserkit.devices.abb_link.LinkStats` at the end.
-    cell_time_s : float
-        Cell time from the start to the end of the run.
-    stopped_by : str
-        ``finished`` or why the cell stopped early.
-    """
-
-    outcomes: tuple[PieceOutcome, ...]
-    unresolved: tuple[int, ...]
-    retries: dict[str, int]
-    moves: list[dict[str, Any]]
-    link_stats: dict[str, int]
-    cell_time_s: float
-    stopped_by: str
-
-    @property
-    def placed(self) -> int:
-        return sum(o.outcome == "placed" for o in self.outcomes)
-
-    @property
-    def rejected(self) -> list[dict[str, Any]]:
-        return [{"piece": o.piece, "reason": o.reason} for o in self.outcomes if o.outcome == "rejected"]
-
-    @property
-    def lost(self) -> int:
-        return len(self.unresolved)
-
-    @property
-    def total_retries(self) -> int:
-        return int(sum(self.retries.values()))
-
-    def to_dict(self) -> dict[str, Any]:
-        """The CLI's JSON keys (DESIGN.md) plus details."""
-        return {
-            "pieces": len(self.outcomes) + len(self.unresolved),
-            "placed": self.placed,
-            "rejected": self.rejected,
-            "lost": self.lost,
-            "retries": self.total_retries,
-            "retries_by_kind": dict(self.retries),
-            "outcomes": [o.to_dict() for o in self.outcomes],
-            "moves_completed": len(self.moves),
-            "cell_time_s": self.cell_time_s,
-            "stopped_by": self.stopped_by,
-            "link": dict(self.link_stats),
-        }
 
 
 # ---------------------------------------------------------------------------------- the cell
@@ -361,14 +104,14 @@ class PickCell:
             self.log.clock = clock.now
         self.table = transition_table()
         self.state = State.WAIT
-        self.pieces: dict[int, _Piece] = {}
-        self.queue: list[_Piece] = []
-        self.current: _Piece | None = None
+        self.pieces: dict[int, PieceRecord] = {}
+        self.queue: list[PieceRecord] = []
+        self.current: PieceRecord | None = None
         self.pose: TargetPose | None = None
         self.moves: list[dict[str, Any]] = []
         self.counters: Counter[str] = Counter()
         self._intake: list[MeasuredPiece | ScanFailure] = []
-        self._examined: _Piece | None = None
+        self._examined: PieceRecord | None = None
         self._plan: Intercept | None = None
         self._overheads: deque[float] = deque(maxlen=15)
         self._fault = ""
@@ -498,13 +241,13 @@ class PickCell:
                           self.clock.now() - self._t_start, self._stopped_by)  # fmt: skip
 
     # ------------------------------------------------------------------ books
-    def _new_piece(self, item: MeasuredPiece | ScanFailure) -> _Piece:
+    def _new_piece(self, item: MeasuredPiece | ScanFailure) -> PieceRecord:
         pid = len(self.pieces) + 1
         now = self.clock.now()
         t_scan = min(self.tracker.time_at(item.encoder_mm), now)
         extent = item.extent_along_travel_mm() if isinstance(item, MeasuredPiece) else 10.0
         t_end = min(self.tracker.time_at(item.encoder_mm + extent), now)
-        p = _Piece(pid, item.ref, item if isinstance(item, MeasuredPiece) else None,
+        p = PieceRecord(pid, item.ref, item if isinstance(item, MeasuredPiece) else None,
                    item if isinstance(item, ScanFailure) else None, t_scan, now, t_scan_end_s=t_end)  # fmt: skip
         self.pieces[pid] = p
         self._t_last_intake = now
@@ -517,13 +260,13 @@ class PickCell:
         self.log.write("phase", piece=pid, phase="scan", t0_s=t_scan, t1_s=t_end)
         return p
 
-    def _log_queued(self, p: _Piece) -> None:
+    def _log_queued(self, p: PieceRecord) -> None:
         """The 'queued' phase: from the end of the scan to the piece's turn (or its rejection)."""
         if not p.queued_logged:
             p.queued_logged = True
             self.log.write("phase", piece=p.id, phase="queued", t0_s=p.t_scan_end_s, t1_s=self.clock.now())
 
-    def _settle(self, p: _Piece, outcome: str, reason: str = "") -> None:
+    def _settle(self, p: PieceRecord, outcome: str, reason: str = "") -> None:
         if p.status in ("placed", "rejected"):
             return
         p.status = outcome
@@ -739,10 +482,10 @@ class PickCell:
                        speed_mm_s=self.tracker.speed_mm_s)  # fmt: skip
         return Event.PLAN_OK
 
-    def _gripper_height(self, p: _Piece) -> float:
+    def _gripper_height(self, p: PieceRecord) -> float:
         return float(self.gripper.config.geometry.height_for_length(p.measurement.length_mm))  # type: ignore[union-attr]
 
-    def _plan_for(self, p: _Piece) -> Intercept | None:
+    def _plan_for(self, p: PieceRecord) -> Intercept | None:
         robot = self.pose if self.pose is not None else self.config.layout.ready
         return plan_intercept(
             p.measurement,  # type: ignore[arg-type]
