@@ -51,6 +51,14 @@ def _weighted_residuals(cam: CameraModel, P: NDArray, uv: NDArray, w: NDArray) -
     return r.reshape(P.shape[0], -1)
 
 
+def _group(g: tuple[NDArray | None, ...]) -> tuple[NDArray, NDArray, NDArray, NDArray] | None:
+    """A group of camera 2's observations (origins, directions, pixels, weights), or None when
+    it is absent or empty."""
+    if any(a is None for a in g) or len(g[0]) == 0:  # type: ignore[arg-type]
+        return None
+    return g  # type: ignore[return-value]
+
+
 @dataclass
 class BatchModel:
     """Observations of one beam assignment; pixels may differ per batch element.
@@ -105,43 +113,48 @@ class BatchModel:
         d = X[:, 2]
         R = rodrigues(X[:, 3:6])  # (S, 3, 3)
         T = X[:, 6:9]
-        fused = self.cam2 is not None
-        c2own = fused and self.o_c2own is not None and len(self.o_c2own) > 0
-        c2oth = fused and self.o_c2oth is not None and len(self.o_c2oth) > 0
+        cam2 = self.cam2
+        # Camera 2's groups, present only with its camera (fusion) and spots: (origins, directions,
+        # observed pixels, weights).
+        g_c2own = (self.o_c2own, self.b_c2own, self.uv_c2own, self.w_c2own)
+        g_c2oth = (self.o_c2oth, self.b_c2oth, self.uv_c2oth, self.w_c2oth)
+        c2own = _group(g_c2own) if cam2 is not None else None
+        c2oth = _group(g_c2oth) if cam2 is not None else None
         k1, k2 = len(self.o_own), len(self.o_oth)
         k12 = k1 + k2
-        k3 = len(self.o_c2oth) if c2oth else 0  # type: ignore[arg-type]
+        k3 = len(c2oth[0]) if c2oth is not None else 0
         O = np.empty((S, k12 + k3, 3))
         B = np.empty((S, k12 + k3, 3))
         O[:, :k1], B[:, :k1] = self.o_own, self.b_own
         Rt = R.transpose(0, 2, 1)
         O[:, k1:k12] = self.o_oth @ Rt + T[:, None, :]
         B[:, k1:k12] = self.b_oth @ Rt
-        if c2oth:
-            O[:, k12:], B[:, k12:] = self.o_c2oth, self.b_c2oth
+        if c2oth is not None:
+            O[:, k12:], B[:, k12:] = c2oth[0], c2oth[1]
         with np.errstate(all="ignore"):
             P, ok = _hits(O, B, n, d)
-            groups = [(self.cam1, P[:, :k12], ((self.uv_own, self.w_own, k1), (self.uv_oth, self.w_oth, k2)))]
-            if fused:
+            groups: list[tuple[CameraModel, NDArray, list[tuple[NDArray, NDArray, int]]]] = [
+                (self.cam1, P[:, :k12], [(self.uv_own, self.w_own, k1), (self.uv_oth, self.w_oth, k2)])]
+            if cam2 is not None:
                 n2 = np.einsum("si,sij->sj", n, R)  # R^T n: the wall in camera 2's frame
                 d2 = d - np.einsum("si,si->s", n, T)
                 ok &= d2 > 0
                 P2, obs2 = [], []
-                if c2own:
-                    Q, ok2 = _hits(np.broadcast_to(self.o_c2own, (S,) + self.o_c2own.shape),  # type: ignore[union-attr]
-                                   np.broadcast_to(self.b_c2own, (S,) + self.b_c2own.shape), n2, d2)  # type: ignore[union-attr]
+                if c2own is not None:
+                    o2, b2, uv2, w2 = c2own
+                    Q, ok2 = _hits(np.broadcast_to(o2, (S,) + o2.shape), np.broadcast_to(b2, (S,) + b2.shape), n2, d2)
                     ok &= ok2
                     P2.append(Q)
-                    obs2.append((self.uv_c2own, self.w_c2own, Q.shape[1]))
-                if c2oth:
+                    obs2.append((uv2, w2, len(o2)))
+                if c2oth is not None:
                     P2.append((P[:, k12:] - T[:, None, :]) @ R)  # R^T (P - T)
-                    obs2.append((self.uv_c2oth, self.w_c2oth, k3))
+                    obs2.append((c2oth[2], c2oth[3], k3))
                 if P2:
-                    groups.append((self.cam2, np.concatenate(P2, axis=1) if len(P2) > 1 else P2[0], tuple(obs2)))
+                    groups.append((cam2, np.concatenate(P2, axis=1) if len(P2) > 1 else P2[0], obs2))
             parts = []
             for cam, Pc, obs in groups:
                 uvs = [(uv if uv.ndim == 2 or sel is None else uv[sel], w if w.ndim == 1 or sel is None else w[sel])
-                       for uv, w, k in obs if k]  # type: ignore[union-attr]
+                       for uv, w, k in obs if k]
                 if not uvs:
                     continue
                 ok &= (Pc[..., 2] > 0).all(axis=1)
