@@ -29,6 +29,48 @@ def _moments(w: NDArray, uu: NDArray, vv: NDArray) -> tuple[float, float, float,
     return s, cu, cv, duu, dvv, duv
 
 
+def _half_max_window(cmap: NDArray | _LazyContrast, u: float, v: float, ri: int, *, exact_median: bool
+                     ) -> tuple[int, int, NDArray, float, NDArray, float]:
+    """The window of half-size ``ri`` around (u, v) with the background (median of its border
+    ring) subtracted, and the spot's size in it: (row and column of the window's corner, the
+    window w, peak above background of the 3x3-smoothed window, the pixels above half maximum,
+    the Gaussian sigma (px, >= 0.6) with that area). ``exact_median``: the ring's median as
+    ``np.median`` (mean of the two middle values); otherwise the upper middle value (one
+    partition), which the saturated-spot path uses.
+
+    Raises
+    ------
+    EstimationError
+        The window is cut to under 5 px by the image border, or holds nothing above background.
+    """
+    H, W = cmap.shape
+    a0, a1 = max(int(round(v)) - ri, 0), min(int(round(v)) + ri + 1, H)
+    b0, b1 = max(int(round(u)) - ri, 0), min(int(round(u)) + ri + 1, W)
+    if a1 - a0 < 5 or b1 - b0 < 5:
+        raise EstimationError(f"spot at ({u:.1f}, {v:.1f}) too close to the image border")
+    win = np.asarray(cmap[a0:a1, b0:b1], np.float64)
+    ring = np.concatenate([win[0], win[-1], win[1:-1, 0], win[1:-1, -1]])
+    w = win - float(np.median(ring) if exact_median else np.partition(ring, ring.size // 2)[ring.size // 2])
+    sm = (w[:-2, :-2] + w[:-2, 1:-1] + w[:-2, 2:] + w[1:-1, :-2] + w[1:-1, 1:-1] + w[1:-1, 2:]
+          + w[2:, :-2] + w[2:, 1:-1] + w[2:, 2:]) / 9.0
+    peak = float(max(sm.max(), w.max() * 0.5))
+    if peak <= 0:
+        raise EstimationError(f"spot at ({u:.1f}, {v:.1f}) vanished in refinement")
+    above = w >= 0.5 * max(float(w.max()), peak)
+    radius = max(float(np.sqrt(max(int(np.count_nonzero(above)), 1) / (2 * np.pi * np.log(2.0)))), 0.6)
+    return a0, b0, w, peak, above, radius
+
+
+def _elongation(au: NDArray, av: NDArray) -> float:
+    """Ratio of the principal axes of the second moment of pixel coordinates (au, av) (each
+    pixel a unit square: + 1/12 per axis)."""
+    duu, dvv = float(au.var()) + 1 / 12, float(av.var()) + 1 / 12
+    duv = float(((au - au.mean()) * (av - av.mean())).mean())
+    tr, det = duu + dvv, duu * dvv - duv * duv
+    disc = np.sqrt(max(tr * tr / 4 - det, 0.0))
+    return float(np.sqrt(max(tr / 2 + disc, 1e-9) / max(tr / 2 - disc, 1e-9)))
+
+
 def refine_centre(
     excess: NDArray,
     u0: float,
@@ -71,33 +113,17 @@ def refine_centre(
     elongation : float
         Ratio of the principal axes of the weighted second moment.
     """
-    H, W = excess.shape
     u, v = float(u0), float(v0)
     # Width from the area above half maximum, in a first window.
     ri = int(np.ceil(window_radius_px)) if window_radius_px else 8
     for _ in range(6):  # grow the window until it holds the spot (blooms reach the 60 px cap)
-        a0, a1 = max(int(round(v)) - ri, 0), min(int(round(v)) + ri + 1, H)
-        b0, b1 = max(int(round(u)) - ri, 0), min(int(round(u)) + ri + 1, W)
-        if a1 - a0 < 5 or b1 - b0 < 5:
-            raise EstimationError(f"spot at ({u:.1f}, {v:.1f}) too close to the image border")
-        win = np.asarray(excess[a0:a1, b0:b1], np.float64)
-        bg = float(np.median(np.concatenate([win[0], win[-1], win[1:-1, 0], win[1:-1, -1]])))
-        w = win - bg
-        sm = (w[:-2, :-2] + w[:-2, 1:-1] + w[:-2, 2:] + w[1:-1, :-2] + w[1:-1, 1:-1] + w[1:-1, 2:]
-              + w[2:, :-2] + w[2:, 1:-1] + w[2:, 2:]) / 9.0
-        peak = float(max(sm.max(), w.max() * 0.5))
-        if peak <= 0:
-            raise EstimationError(f"spot at ({u:.1f}, {v:.1f}) vanished in refinement")
-        above = w >= 0.5 * max(float(w.max()), peak)
-        half = int(np.count_nonzero(above))
-        radius = float(np.sqrt(max(half, 1) / (2 * np.pi * np.log(2.0))))
-        radius = max(radius, 0.6)
+        a0, b0, w, peak, above, radius = _half_max_window(excess, u, v, ri, exact_median=True)
         need = int(np.ceil(3.0 * radius + 2))
         if window_radius_px or need <= ri:
             break
         ri = min(need, 60)
     sg = max(radius, 0.8)
-    vv, uu = np.mgrid[a0:a1, b0:b1].astype(np.float64)
+    vv, uu = np.mgrid[a0:a0 + w.shape[0], b0:b0 + w.shape[1]].astype(np.float64)
     wc = np.maximum(w, -3.0 * noise_dn)
     for _ in range(iterations):
         g = np.exp(-((uu - u) ** 2 + (vv - v) ** 2) / (2 * sg * sg))
@@ -124,12 +150,7 @@ def refine_centre(
     var_v = noise_dn**2 * float(np.sum(g * g * dv2)) / max(den_v, 1e-12) ** 2
     sig = float(np.sqrt(0.5 * (var_u + var_v)))
     # Shape from the pixels above half maximum (a Gaussian weight would make streaks look round).
-    au, av = uu[above], vv[above]
-    duu, dvv = float(au.var()) + 1 / 12, float(av.var()) + 1 / 12
-    duv = float(((au - au.mean()) * (av - av.mean())).mean())
-    tr, det = duu + dvv, duu * dvv - duv * duv
-    disc = np.sqrt(max(tr * tr / 4 - det, 0.0))
-    elong = float(np.sqrt(max(tr / 2 + disc, 1e-9) / max(tr / 2 - disc, 1e-9)))
+    elong = _elongation(uu[above], vv[above])
     return u, v, sig, peak, radius, elong
 
 
@@ -229,23 +250,9 @@ def _spot_features(cmap: NDArray | _LazyContrast, u0: int, v0: int, noise_dn: fl
     (u, v, sigma_px, peak, radius_px, elongation): the centroid of the pixels above half maximum
     (a start for :func:`_censored_fit`, which measures the centre), and the same peak, radius
     and elongation definitions. sigma_px is a placeholder (0); the fit replaces it."""
-    H, W = cmap.shape
     ri = 8
     for _ in range(2):
-        a0, a1 = max(v0 - ri, 0), min(v0 + ri + 1, H)
-        b0, b1 = max(u0 - ri, 0), min(u0 + ri + 1, W)
-        if a1 - a0 < 5 or b1 - b0 < 5:
-            raise EstimationError(f"spot at ({u0:.1f}, {v0:.1f}) too close to the image border")
-        win = np.asarray(cmap[a0:a1, b0:b1], np.float64)
-        ring = np.concatenate([win[0], win[-1], win[1:-1, 0], win[1:-1, -1]])
-        w = win - float(np.partition(ring, ring.size // 2)[ring.size // 2])
-        sm = (w[:-2, :-2] + w[:-2, 1:-1] + w[:-2, 2:] + w[1:-1, :-2] + w[1:-1, 1:-1] + w[1:-1, 2:]
-              + w[2:, :-2] + w[2:, 1:-1] + w[2:, 2:]) / 9.0
-        peak = float(max(sm.max(), w.max() * 0.5))
-        if peak <= 0:
-            raise EstimationError(f"spot at ({u0:.1f}, {v0:.1f}) vanished in refinement")
-        above = w >= 0.5 * max(float(w.max()), peak)
-        radius = max(float(np.sqrt(max(int(np.count_nonzero(above)), 1) / (2 * np.pi * np.log(2.0)))), 0.6)
+        a0, b0, w, peak, above, radius = _half_max_window(cmap, u0, v0, ri, exact_median=False)
         need = int(np.ceil(3.0 * radius + 2))
         if need <= ri:
             break
@@ -254,12 +261,7 @@ def _spot_features(cmap: NDArray | _LazyContrast, u0: int, v0: int, noise_dn: fl
     wa = w[jj, ii]
     au, av = ii + float(b0), jj + float(a0)
     u, v = float(wa @ au / wa.sum()), float(wa @ av / wa.sum())
-    duu, dvv = float(au.var()) + 1 / 12, float(av.var()) + 1 / 12
-    duv = float(((au - au.mean()) * (av - av.mean())).mean())
-    tr, det = duu + dvv, duu * dvv - duv * duv
-    disc = np.sqrt(max(tr * tr / 4 - det, 0.0))
-    elong = float(np.sqrt(max(tr / 2 + disc, 1e-9) / max(tr / 2 - disc, 1e-9)))
-    return u, v, 0.0, peak, radius, elong
+    return u, v, 0.0, peak, radius, _elongation(au, av)
 
 
 def _censored_fit(cmap: NDArray | _LazyContrast, img: NDArray, u0: float, v0: float, radius: float, noise_dn: float,
