@@ -47,3 +47,12 @@ def test_figures_are_drawn_from_the_result_into_the_directory(tmp_path, monkeypa
 def test_figures_for_a_benchmark_without_any_is_an_input_error(tmp_path, capsys):
     assert main(["bench", "stripes", "--quick", "--figures", str(tmp_path)]) == 2
     assert "draws no figures" in capsys.readouterr().err
+
+
+def test_an_unwritable_figures_directory_fails_before_the_run(tmp_path, monkeypatch, capsys):
+    mod = importlib.import_module(BENCHES["markers"])
+    ran = []
+    monkeypatch.setattr(mod, "run", lambda quick=False, progress=None: ran.append(1) or {})
+    (tmp_path / "file").write_text("not a directory")
+    assert main(["bench", "markers", "--quick", "--figures", str(tmp_path / "file" / "figs")]) == 2
+    assert "--figures" in capsys.readouterr().err and not ran

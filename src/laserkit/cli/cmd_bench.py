@@ -48,8 +48,13 @@ _FIGURES: dict[str, Callable[[Any, dict[str, Any], str], list[str]]] = {
 def run(args: argparse.Namespace) -> int:
     from laserkit._fileio import atomic_write_text
 
-    if args.figures and args.name not in _FIGURES:
-        raise InputError(f"bench {args.name} draws no figures (--figures is for: {', '.join(_FIGURES)})")
+    if args.figures:
+        if args.name not in _FIGURES:
+            raise InputError(f"bench {args.name} draws no figures (--figures is for: {', '.join(_FIGURES)})")
+        try:  # before the run: a long benchmark must not end in an unwritable directory
+            os.makedirs(args.figures, exist_ok=True)
+        except OSError as exc:
+            raise InputError(f"--figures {args.figures}: cannot create the directory ({exc.strerror})") from None
     mod = importlib.import_module(BENCHES[args.name])
     kw: dict[str, Any] = {"quick": args.quick}
     if "progress" in mod.run.__code__.co_varnames:
@@ -58,12 +63,11 @@ def run(args: argparse.Namespace) -> int:
     md = mod.markdown(result)
     if args.out:
         atomic_write_text(args.out, md + "\n")
-    if args.figures:
-        os.makedirs(args.figures, exist_ok=True)
-        for path in _FIGURES[args.name](mod, result, args.figures):
-            print(f"figure: {path}", file=sys.stderr)  # stdout is the table or the JSON
     if args.json:
         emit(args, result)
     else:
         emit(args, result, lambda _r: md)
+    if args.figures:  # after the result is out
+        for path in _FIGURES[args.name](mod, result, args.figures):
+            print(f"figure: {path}", file=sys.stderr)  # stdout is the table or the JSON
     return 0
